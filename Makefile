@@ -1,0 +1,24 @@
+# The README's two commands: `make run` (set up, then run the main job) and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: setup run test lint bench
+
+$(BIN)/upaa: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $(BIN)/upaa
+
+setup: $(BIN)/upaa
+
+run: setup
+	$(BIN)/upaa sim --controller upaa --scenario pushing --summary summary.json
+
+test: setup
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+bench: setup
+	$(BIN)/upaa bench

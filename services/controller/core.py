@@ -1,0 +1,139 @@
+"""The controller's step function: state(k) and limits(k-1) in, speedj(k) and telemetry(k) out."""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from common import adaptation, admittance, damping, sliding, tank, valve, wrench
+from common.config import Config
+from common.ft_filter import FtFilter
+from common.reference import reference_at
+from common.types import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
+
+M_AXES = 3  # the admittance runs on x, y, z; orientation is held by the IK (ERRATA.md)
+
+
+class Kinematics(Protocol):
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class IkSolver(Protocol):
+    def __call__(
+        self, q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, r_des: np.ndarray
+    ) -> np.ndarray: ...
+
+
+class ControllerOutput(NamedTuple):
+    speedj: SpeedJ
+    telemetry: Telemetry
+
+
+def axes(values: tuple) -> np.ndarray:
+    return np.asarray(values[:M_AXES], dtype=float)
+
+
+class ControllerCore:
+    """Adaptive admittance (eqs. 2, 5-8, 23) behind the power valves (19-21) the supervisor approved.
+
+    standard, vaa and upaa are the same core with cfg.controller.adaptation set to none, eq6 or
+    eq23; eq. (22) runs in the estimator and reaches this core through limits.p_plus_w.
+    """
+
+    def __init__(self, cfg: Config, kin: Kinematics, ik: IkSolver) -> None:
+        c = cfg.controller
+        self.cfg, self.kin, self.ik = cfg, kin, ik
+        self.dt = cfg.robot.dt_s
+        self.mass = axes(c.mass_kg)
+        self.gains = adaptation.AdaptationGains(
+            axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
+            axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
+        )  # fmt: skip
+        self.ft = FtFilter(M_AXES, cfg.ft.filter_hz, self.dt, cfg.ft.tare_ticks)
+        self.kp = self.gains.kp0.copy()
+        self.w_ff = np.zeros(M_AXES)
+        self.adm = admittance.AdmittanceState(np.zeros(M_AXES), np.zeros(M_AXES))
+        self.origin = np.zeros(M_AXES)  # x_d(0): the task starts where the tool was
+        self.r_des = np.eye(3)  # orientation held by the IK
+        self.tau = 0.0  # task clock [s]: stands still unless running and tracking
+        self.started = False
+        self.drawn_j = 0.0
+        self.stored_j = 0.0
+
+    def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
+        """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
+        x_d = reference_at(self.cfg.task, self.origin, self.tau).x_d
+        self.origin = self.origin + (p_meas - x_d)
+        self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
+        if not self.started:
+            self.r_des = r_meas.copy()
+
+    def step(self, state: RobotState, limits: Limits) -> ControllerOutput:
+        p_meas, r_meas = self.kin.forward(state.actual_q)
+        w_meas = state.actual_TCP_force[:M_AXES]
+        running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto
+        if not running:
+            return self._hold(state, limits, p_meas, r_meas, w_meas)
+        if not self.started:
+            self.started = True
+            self.ft.reset_output()
+        return self._run(state, limits, w_meas)
+
+    def _hold(self, state, limits, p_meas, r_meas, w_meas) -> ControllerOutput:
+        """Not running: no task clock, no adaptation; follow the measured pose; tare the sensor."""
+        if not self.started:
+            self.ft.add_tare_sample(w_meas)
+        self.anchor(p_meas, r_meas)
+        ref = reference_at(self.cfg.task, self.origin, self.tau)
+        zeros, ones = np.zeros(M_AXES), np.ones(M_AXES)
+        kd = damping.damping(self.kp, self.mass, self.cfg.controller.damping)
+        tel = Telemetry(
+            seq=state.seq, limits_seq=limits.seq, running=False,
+            x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
+            eps=zeros, w_ext=zeros, w_bar=zeros, kd=kd, kp=self.kp, w_ff=self.w_ff, p=zeros,
+            gamma=ones, gamma_star=ones, alpha=limits.alpha, w_c_star=zeros, d=0.0,
+            drawn_j=self.drawn_j, stored_j=self.stored_j,
+        )  # fmt: skip
+        qd = self.ik(state.actual_q, zeros, p_meas, self.r_des)
+        return ControllerOutput(self._speedj(state, qd), tel)
+
+    def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray) -> ControllerOutput:
+        c, dt = self.cfg.controller, self.dt
+        w_ext = self.ft.update(w_meas).copy()
+        ref = reference_at(self.cfg.task, self.origin, self.tau)
+        x, xdot = self.adm
+        x_err = sliding.pose_error(ref.x_d, x)  # (4)
+        eps = sliding.sliding_error(x_err, ref.xdot_d - xdot, c.delta)  # (5)
+        kd = damping.damping(self.kp, self.mass, c.damping)  # (7)
+        w_bar = wrench.clamp_norm(
+            wrench.active_wrench(self.kp, x_err, kd, ref.xdot_d, self.w_ff), c.force_limit_n
+        )
+        p = valve.requested_power(xdot, w_bar)  # (13)
+        gamma = valve.valve_gain(p, limits.p_plus_w)  # (19)
+        room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
+        gamma_star = valve.applied_gain(gamma, p, limits.alpha, room_j, dt)
+        w_c_star = wrench.saturated_wrench(gamma_star, w_bar, kd, xdot)  # (21)
+        d = wrench.dissipated_power(xdot, kd)
+        flows = tank.tick_flows(xdot, w_bar, gamma_star, d, limits.phi, c.eta, dt)  # (20)
+        self.drawn_j += flows.drawn_j
+        self.stored_j += flows.offered_j
+        tel = Telemetry(
+            seq=state.seq, limits_seq=limits.seq, running=True,
+            x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
+            w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
+            alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
+        )  # fmt: skip
+        self.adm = admittance.integrate(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
+        self.kp, self.w_ff = adaptation.adapt(
+            c.adaptation, self.kp, self.w_ff, eps, gamma_star, self.gains, dt
+        )
+        if float(np.sqrt(x_err @ x_err)) <= c.max_x_err_m:
+            self.tau += dt  # x_d pauses while the tool lags too far behind
+        qd = self.ik(state.actual_q, self.adm.xdot, self.adm.x, self.r_des)
+        return ControllerOutput(self._speedj(state, qd), tel)
+
+    def _speedj(self, state: RobotState, qd: np.ndarray) -> SpeedJ:
+        if not np.all(np.isfinite(qd)):
+            qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
+        return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)

@@ -1,0 +1,98 @@
+"""The in-process runner: the four step cores in the distributed system's order and lags."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from common.config import Config
+from common.ik import solve_cfg
+from common.reference import nominal_duration_s
+from common.series import Series
+from common.summary import summarize
+from common.types import Lifecycle, Limits
+from services.controller.core import ControllerCore
+from services.estimator.core import EstimatorCore
+from services.robot.backends import make_backend
+from services.robot.rtde import RtdeCore
+from services.supervisor.core import SupervisorCore, SupervisorInputs
+
+Progress = Callable[[int, int, dict[str, float]], None]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    summary: dict[str, Any]
+    series: dict[str, np.ndarray]
+
+
+@dataclass
+class Cores:
+    """The four step cores of one system, wired as the processes would be."""
+
+    robot: RtdeCore
+    controller: ControllerCore
+    estimator: EstimatorCore
+    supervisor: SupervisorCore
+
+
+def make_cores(cfg: Config) -> Cores:
+    backend = make_backend(cfg)
+    kin, gains = backend.kinematics, cfg.controller
+
+    def ik(q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, r_des: np.ndarray) -> np.ndarray:
+        return solve_cfg(kin, q, v_des, p_des, r_des, gains).qd
+
+    return Cores(
+        robot=RtdeCore(backend.plant, cfg),
+        controller=ControllerCore(cfg, backend.kinematics, ik),
+        estimator=EstimatorCore(cfg),
+        supervisor=SupervisorCore(cfg),
+    )
+
+
+def initial_limits(sup: SupervisorCore) -> Limits:
+    """limits(-1): what the controller holds before the supervisor's first message."""
+    return Limits(-1, sup.p_plus.copy(), sup.alpha, sup.phi, sup.tank_energy_j, Lifecycle.INIT)
+
+
+def max_ticks(cfg: Config) -> int:
+    run_s = nominal_duration_s(cfg.task) * cfg.task.timeout_factor
+    return cfg.ft.tare_ticks + 2 + math.ceil(run_s / cfg.robot.dt_s)
+
+
+def run_inprocess(cfg: Config, progress: Progress | None = None) -> RunResult:
+    """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
+    supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
+    [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2))."""
+    cores = make_cores(cfg)
+    n_max = max_ticks(cfg)
+    series = Series(n_max)
+    state = cores.robot.reset()
+    limits_prev = initial_limits(cores.supervisor)
+    p_plus_prev = None
+    pending = None
+    cores.supervisor.arm()
+    duration_s = nominal_duration_s(cfg.task)
+    for k in range(n_max):
+        out = cores.controller.step(state, limits_prev)
+        p_plus = cores.estimator.step(out.telemetry)
+        limits = cores.supervisor.step(k, SupervisorInputs(out.telemetry, state, p_plus_prev))
+        series.record(out.telemetry, limits_prev, state, cores.robot.reading.box_pos)
+        enabled = limits.lifecycle == Lifecycle.RUNNING
+        state = cores.robot.tick(pending, enabled, limits.veto)
+        pending, limits_prev, p_plus_prev = out.speedj, limits, p_plus
+        if progress is not None and k % 500 == 0:
+            p_axis = float(limits.p_plus_w[cfg.task.axis])
+            progress(
+                k, n_max, {"tau_s": cores.controller.tau, "p_plus_w": p_axis, "tank_j": limits.tank_energy_j}
+            )
+        if cores.controller.tau >= duration_s or limits.veto:
+            break
+    data = series.data()
+    summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
+    return RunResult(summary, data)

@@ -1,0 +1,181 @@
+"""The supervisor's step function: the authoritative tank, the approved limits, the checks and the veto."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from common import tank
+from common.config import Config
+from common.types import Lifecycle, Limits, PPlus, RobotState, Telemetry
+
+M_AXES = 3
+HISTORY = 256  # limits kept to check which ones a telemetry message used
+
+
+class SupervisorInputs(NamedTuple):
+    """What the shell gathered for tick k; None means nothing new arrived."""
+
+    telemetry: Telemetry | None
+    state: RobotState | None
+    p_plus: PPlus | None  # newest estimator output (p_plus(k-1) in the tick contract)
+    kill: bool = False
+    reset: bool = False
+    stale: frozenset[str] = frozenset()  # inputs the shell found stale ("state", "telemetry", ...)
+    estimator_stale: bool = False
+
+
+class SupervisorCore:
+    """Integrates the tank from telemetry, approves p_plus, runs the checks, latches the veto."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.dt = cfg.robot.dt_s
+        self.tank_energy_j = cfg.tank.initial_j
+        self.alpha = tank.alpha_of(self.tank_energy_j, cfg.tank)
+        self.phi = tank.phi_of(self.tank_energy_j, cfg.tank)
+        c = cfg.controller
+        self.p_plus_initial = np.full(M_AXES, c.p_plus_initial)
+        self.p_plus = self.p_plus_initial.copy()
+        self.lifecycle = Lifecycle.INIT
+        self.countdown = 0
+        self.veto_reason = ""
+        self.veto_tick = -1
+        self.vetoes: list[tuple[int, str]] = []
+        self.tank_min_j = self.tank_energy_j
+        self._drawn_j = 0.0
+        self._stored_j = 0.0
+        self._last_tel_seq = -1
+        self._consecutive = False  # this telemetry directly follows the previous one
+        self._drawn_delta_j = 0.0  # energy the last telemetry says it drew
+        self._floor_breach = False
+        self._estimator_silent_s = 0.0
+        self._p_plus_hold = self.p_plus.copy()
+        self._history = np.zeros((HISTORY, M_AXES))
+        self._history_seq = np.full(HISTORY, -1)
+
+    @property
+    def vetoed(self) -> bool:
+        return bool(self.veto_reason)
+
+    def arm(self) -> None:
+        """All services are READY: arm, then run once the F/T tare window has passed."""
+        if self.lifecycle in (Lifecycle.INIT, Lifecycle.READY):
+            self.lifecycle = Lifecycle.ARMED
+            self.countdown = self.cfg.ft.tare_ticks
+
+    def step(self, k: int, inp: SupervisorInputs) -> Limits:
+        if inp.telemetry is not None:
+            self._integrate(inp.telemetry)
+        self._approve_p_plus(inp)
+        reason = self._check(inp)
+        if reason and not self.vetoed:
+            self._latch(k, reason)
+        elif inp.reset and self.vetoed and not reason:
+            self.veto_reason = ""
+            self.lifecycle = Lifecycle.ARMED
+            self.countdown = self.cfg.ft.tare_ticks
+        self._advance_lifecycle()
+        limits = Limits(
+            seq=k,
+            p_plus_w=self.p_plus.copy(),
+            alpha=self.alpha,
+            phi=self.phi,
+            tank_energy_j=self.tank_energy_j,
+            lifecycle=self.lifecycle,
+            veto=self.vetoed,
+            veto_reason=self.veto_reason,
+        )
+        self._history[k % HISTORY] = self.p_plus
+        self._history_seq[k % HISTORY] = k
+        return limits
+
+    def _latch(self, k: int, reason: str) -> None:
+        self.veto_reason, self.veto_tick = reason, k
+        self.vetoes.append((k, reason))
+        self.lifecycle = Lifecycle.STOPPED
+
+    def _advance_lifecycle(self) -> None:
+        if self.lifecycle == Lifecycle.ARMED:
+            self.countdown -= 1
+            if self.countdown <= 0:
+                self.lifecycle = Lifecycle.RUNNING
+
+    def _integrate(self, tel: Telemetry) -> None:
+        """Tank (14)-(20) from the cumulative energies: a lost message loses nothing."""
+        flows = tank.TankFlows(tel.drawn_j - self._drawn_j, tel.stored_j - self._stored_j)
+        self._drawn_j, self._stored_j = tel.drawn_j, tel.stored_j
+        self._consecutive, self._last_tel_seq = tel.seq == self._last_tel_seq + 1, tel.seq
+        self._drawn_delta_j = flows.drawn_j
+        floor_j = self.cfg.tank.t_min_j - self.cfg.supervisor.energy_tolerance_j
+        self._floor_breach = self.tank_energy_j - flows.drawn_j < floor_j
+        step = tank.integrate(self.tank_energy_j, flows, self.cfg.tank)
+        self.tank_energy_j, self.alpha, self.phi = step.tank_energy_j, step.alpha, step.phi
+        self.tank_min_j = min(self.tank_min_j, self.tank_energy_j)
+
+    def _approve_p_plus(self, inp: SupervisorInputs) -> None:
+        """Clamp the estimate to [p_min, p_max]; hold, then decay to p_plus_initial if it is lost."""
+        c, s = self.cfg.controller, self.cfg.supervisor
+        if inp.p_plus is not None and not inp.estimator_stale:
+            self._estimator_silent_s = 0.0
+            self.p_plus = np.clip(inp.p_plus.p_plus_w, c.p_min, c.p_max)
+            self._p_plus_hold = self.p_plus.copy()
+            return
+        self._estimator_silent_s += self.dt
+        decay_s = self._estimator_silent_s - s.estimator_hold_s
+        if decay_s > 0.0:
+            w = math.exp(-decay_s / s.estimator_decay_s)
+            self.p_plus = np.clip(
+                self.p_plus_initial + w * (self._p_plus_hold - self.p_plus_initial), c.p_min, c.p_max
+            )
+
+    def estimator_fallback(self) -> bool:
+        return self._estimator_silent_s > self.cfg.supervisor.estimator_hold_s
+
+    def _check(self, inp: SupervisorInputs) -> str:
+        """The first failed check's reason code, or "" when everything is clear."""
+        if inp.kill:
+            return "kill"
+        running = self.lifecycle == Lifecycle.RUNNING
+        if running and inp.stale:
+            return "stale_" + sorted(inp.stale)[0]
+        tel, st = inp.telemetry, inp.state
+        if tel is not None and running and tel.running:
+            reason = self._check_telemetry(tel)
+            if reason:
+                return reason
+        if st is not None and running:
+            return self._check_state(st)
+        return ""
+
+    def _check_telemetry(self, tel: Telemetry) -> str:
+        s = self.cfg.supervisor
+        if self._floor_breach:
+            return "tank_floor"
+        applied = tel.xdot * tel.gamma_star * tel.w_bar
+        slot = tel.limits_seq % HISTORY
+        if self._history_seq[slot] != tel.limits_seq:
+            return "unknown_limits_seq"
+        if np.any(applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)):
+            return "valve"
+        expected_j = self.dt * float(np.sum(applied, where=applied > 0.0))
+        if self._consecutive and abs(expected_j - self._drawn_delta_j) > s.energy_tolerance_j:
+            return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
+        return ""
+
+    def _check_state(self, st: RobotState) -> str:
+        s = self.cfg.supervisor
+        force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
+        if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
+            return "nonfinite_state"
+        if -float(force @ speed) > float(np.sum(self.p_plus)) + s.power_margin_w:
+            return "measured_power"  # F.v the robot puts into the world, independent of telemetry
+        if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
+            return "tcp_speed"
+        if float(np.sqrt(force @ force)) > s.contact_force_max_n:
+            return "contact_force"
+        if np.any(pos < np.asarray(s.workspace_min)) or np.any(pos > np.asarray(s.workspace_max)):
+            return "workspace"
+        return ""
