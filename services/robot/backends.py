@@ -26,7 +26,7 @@ def _mujoco(cfg: Config) -> Backend:
     from services.robot.plants.mujoco_ur10e import MujocoUr10ePlant
 
     plant = MujocoUr10ePlant(cfg)
-    return Backend(plant, Ur10eKinematics.from_plant(plant))
+    return Backend(plant, Ur10eKinematics(plant.xml))  # one model: the same MJCF
 
 
 BACKENDS: dict[str, Callable[[Config], Backend]] = {"pointmass": _pointmass, "mujoco": _mujoco}
