@@ -6,7 +6,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, TypeVar
 
 import msgpack
@@ -92,6 +92,7 @@ class Status:
     last_error: str
     config_hash: str
     zid: str
+    metrics: dict[str, float] = field(default_factory=dict)  # e.g. the robot's latency figures
 
 
 Message = RobotState | SpeedJ | Limits | PPlus | Telemetry | Stop | Veto | Kill | Reset | Truth | Status
@@ -173,6 +174,7 @@ _SPECS: dict[type, _Spec] = {
                 "d": "f",
                 "drawn_j": "f",
                 "stored_j": "f",
+                "tau_s": "fpos",
             },
         ),
         _spec(Stop, "stop", {"seq": "seq", "reason": "str"}),
@@ -192,6 +194,7 @@ _SPECS: dict[type, _Spec] = {
                 "last_error": "str",
                 "config_hash": "str",
                 "zid": "str",
+                "metrics": "fmap",
             },
         ),
     )
@@ -212,6 +215,8 @@ def _enc_value(kind: Any, value: Any) -> Any:
         return bool(value)
     if kind == "str":
         return str(value)
+    if kind == "fmap":
+        return {str(k): float(v) for k, v in value.items()}
     return int(value)
 
 
@@ -260,6 +265,8 @@ def _scalar(name: str, kind: str, v: Any) -> Any:
         if len(v) > MAX_STR:
             raise DecodeError(f"{name}: string longer than {MAX_STR}")
         return v
+    if kind == "fmap":
+        return _fmap(name, v)
     if t is not int:
         raise DecodeError(f"{name}: expected int, got {t.__name__}")
     if kind == "seq":
@@ -274,6 +281,20 @@ def _scalar(name: str, kind: str, v: Any) -> Any:
     if not ok:
         raise DecodeError(f"{name}: {v} out of range")
     return v
+
+
+def _fmap(name: str, v: Any) -> dict[str, float]:
+    """A small map of names to finite floats (at most 32 entries)."""
+    if type(v) is not dict or len(v) > 32:
+        raise DecodeError(f"{name}: expected a map of at most 32 numbers")
+    out = {}
+    for key, value in v.items():
+        if type(key) is not str or len(key) > 64 or type(value) not in (int, float):
+            raise DecodeError(f"{name}: entries must be short names with numbers")
+        if not math.isfinite(value):
+            raise DecodeError(f"{name}[{key}]: not finite")
+        out[key] = float(value)
+    return out
 
 
 def _build(spec: _Spec, obj: dict[str, Any], dims: dict[str, int | None]) -> Any:
@@ -346,6 +367,8 @@ def as_dict(msg: Message) -> dict[str, Any]:
         value = getattr(msg, name)
         if isinstance(kind, tuple):
             value = np.asarray(value, dtype=float).tolist()
+        elif kind == "fmap":
+            value = dict(value)
         elif kind == "life":
             value = Lifecycle(value).name
         out[name] = value

@@ -116,3 +116,4 @@ class Telemetry:
     d: float  # dissipated power xdot^T Kd xdot [W]
     drawn_j: float  # cumulative energy drawn from the tank [J]
     stored_j: float  # cumulative energy offered to the tank (before the T+ cap) [J]
+    tau_s: float = 0.0  # task clock after this tick [s]: x_d(tau) is the reference

@@ -93,7 +93,7 @@ class ControllerCore:
             x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
             eps=zeros, w_ext=zeros, w_bar=zeros, kd=kd, kp=self.kp, w_ff=self.w_ff, p=zeros,
             gamma=ones, gamma_star=ones, alpha=limits.alpha, w_c_star=zeros, d=0.0,
-            drawn_j=self.drawn_j, stored_j=self.stored_j,
+            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau,
         )  # fmt: skip
         qd = self.ik(state.actual_q, zeros, p_meas, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
@@ -118,18 +118,19 @@ class ControllerCore:
         flows = tank.tick_flows(xdot, w_bar, gamma_star, d, limits.phi, c.eta, dt)  # (20)
         self.drawn_j += flows.drawn_j
         self.stored_j += flows.offered_j
+        if float(np.sqrt(x_err @ x_err)) <= c.max_x_err_m:
+            self.tau += dt  # x_d pauses while the tool lags too far behind
         tel = Telemetry(
             seq=state.seq, limits_seq=limits.seq, running=True,
             x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
             w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
             alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
+            tau_s=self.tau,
         )  # fmt: skip
         self.adm = admittance.integrate(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
         self.kp, self.w_ff = adaptation.adapt(
             c.adaptation, self.kp, self.w_ff, eps, gamma_star, self.gains, dt
         )
-        if float(np.sqrt(x_err @ x_err)) <= c.max_x_err_m:
-            self.tau += dt  # x_d pauses while the tool lags too far behind
         qd = self.ik(state.actual_q, self.adm.xdot, self.adm.x, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
 

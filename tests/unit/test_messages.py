@@ -38,7 +38,19 @@ def state(n: int = 6):
 def telemetry(m: int = 6):
     a = arr(m)
     return st.builds(
-        Telemetry, SEQ, SEQ, st.booleans(), *[a] * 12, arr(m, UNIT), arr(m, UNIT), UNIT, a, FIN, FIN, FIN
+        Telemetry,
+        SEQ,
+        SEQ,
+        st.booleans(),
+        *[a] * 12,
+        arr(m, UNIT),
+        arr(m, UNIT),
+        UNIT,
+        a,
+        FIN,
+        FIN,
+        FIN,
+        st.floats(0.0, 1e6),
     )
 
 
@@ -53,7 +65,18 @@ STRATEGIES = {
     M.Kill: st.builds(M.Kill, FIN, TEXT, TEXT),
     M.Reset: st.builds(M.Reset, FIN, TEXT),
     M.Truth: st.builds(M.Truth, SEQ, arr(3)),
-    M.Status: st.builds(M.Status, TEXT, LIFE, SEQ, SEQ, SEQ, TEXT, TEXT, TEXT),
+    M.Status: st.builds(
+        M.Status,
+        TEXT,
+        LIFE,
+        SEQ,
+        SEQ,
+        SEQ,
+        TEXT,
+        TEXT,
+        TEXT,
+        st.dictionaries(st.text(max_size=10), FIN, max_size=5),
+    ),  # fmt: skip
 }
 
 
@@ -78,14 +101,14 @@ def sample(cls):
         Limits: Limits(3, np.full(6, 0.4), 1.0, 0.5, 20.0),
         PPlus: PPlus(3, np.full(6, 0.4)),
         Telemetry: Telemetry(
-            3, 2, True, *[np.zeros(6)] * 12, np.ones(6), np.ones(6), 1.0, np.zeros(6), 0.0, 0.0, 0.0
+            3, 2, True, *[np.zeros(6)] * 12, np.ones(6), np.ones(6), 1.0, np.zeros(6), 0.0, 0.0, 0.0, 1.5
         ),
         M.Stop: M.Stop(3, "test"),
         M.Veto: M.Veto(3, "power_margin", 12.5),
         M.Kill: M.Kill(12.5, "cli", "operator"),
         M.Reset: M.Reset(12.5, "cli"),
         M.Truth: M.Truth(3, np.zeros(3)),
-        M.Status: M.Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid"),
+        M.Status: M.Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid", {"p50_us": 210.0}),
     }[cls]
 
 
@@ -196,7 +219,9 @@ def test_wrong_types(cls):
         if name in ("s", "v"):
             continue
         wrongs = [None, [1.0] * 6, {"a": 1}]
-        if isinstance(value, bytes):
+        if isinstance(value, dict):  # a map of numbers: its wrong forms are other maps
+            wrongs = [None, [1.0] * 6, {"a": "x"}, {f"k{i}": 1.0 for i in range(40)}]
+        elif isinstance(value, bytes):
             wrongs += [np.zeros(6).tolist(), "x" * 48, 1.0]
         elif isinstance(value, bool):
             wrongs += [1, 0.0, "true"]
