@@ -123,6 +123,7 @@ class FtConfig:
     can_interface: str = "slcan"
     can_channel: str = ""  # empty: the stand-in's emulated adapter
     can_bitrate: int = num(10_000, 1_000_000, 1_000_000)
+    can_node_id: int = num(1, 127, 1)  # CANopen node id: TPDOs on 0x180 + id and 0x280 + id
     timeout_ms: float = num(1.0, 1000.0, 20.0)
 
 
@@ -183,6 +184,26 @@ CONTROLLER_PRESETS: dict[str, dict[str, Any]] = {
     "vaa": {"adaptation": "eq6", "adapt_p_plus": False},  # ref. [19]
     "upaa": {"adaptation": "eq23", "adapt_p_plus": True},
 }
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def dump_toml(cfg: Config) -> str:
+    """The merged configuration as TOML that load_config reads back to the same hash."""
+    lines = []
+    for section, values in cfg.to_dict().items():
+        lines.append(f"[{section}]")
+        lines += [f"{name} = {_toml_value(value)}" for name, value in values.items()]
+        lines.append("")
+    return "\n".join(lines)
 
 
 def parse_value(text: str) -> Any:
@@ -259,7 +280,11 @@ def load_config(
     environ: Mapping[str, str] | None = None,
     controller: str | None = None,
 ) -> Config:
-    """Merge file, environment, the controller preset and --set KEY=VALUE, in that order."""
+    """Merge file, environment, the controller preset and --set KEY=VALUE, in that order.
+
+    The preset (standard, vaa, upaa) sets controller.adaptation and adapt_p_plus; it applies
+    only when a controller is named by the argument, --set controller.kind or the environment.
+    """
     file = Path(path) if path else DEFAULT_CONFIG
     try:
         tree: dict[str, Any] = tomllib.loads(file.read_text())
@@ -278,7 +303,9 @@ def load_config(
         if not sep:
             raise ConfigError(f"--set takes KEY=VALUE, got {item!r}")
         sets.append((key.strip(), parse_value(text.strip())))
-    kind = controller or dict(sets).get("controller.kind") or tree.get("controller", {}).get("kind")
+    # A preset applies only when named here (argument, --set or environment): a file is complete.
+    env_kind = env.get(f"{ENV_PREFIX}CONTROLLER__KIND")
+    kind = controller or dict(sets).get("controller.kind") or (parse_value(env_kind) if env_kind else None)
     if kind is not None:
         if kind not in CONTROLLER_PRESETS:
             raise ConfigError(f"controller.kind must be one of {list(CONTROLLER_PRESETS)}, got {kind!r}")

@@ -163,7 +163,7 @@ _SPECS: dict[type, _Spec] = {
             "telemetry",
             {
                 "seq": "seq",
-                "limits_seq": "seq",
+                "limits_seq": "lseq",  # -1: the initial limits, before the supervisor's first
                 "running": "bool",
                 **dict.fromkeys(("x", "x_d", "xdot", "xdot_d", "x_err", "eps", "w_ext"), _M),
                 **dict.fromkeys(("w_bar", "kd", "kp", "w_ff", "p"), _M),
@@ -271,6 +271,8 @@ def _scalar(name: str, kind: str, v: Any) -> Any:
         raise DecodeError(f"{name}: expected int, got {t.__name__}")
     if kind == "seq":
         ok = 0 <= v < 2**63
+    elif kind == "lseq":
+        ok = -1 <= v < 2**63
     elif kind == "u32":
         ok = 0 <= v < 2**32
     elif kind == "i32":

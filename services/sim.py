@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -10,14 +11,14 @@ from typing import Any
 import numpy as np
 
 from common.config import Config
-from common.ik import solve_cfg
+from common.messages import encode
 from common.reference import nominal_duration_s
 from common.series import Series
 from common.summary import summarize
 from common.types import Lifecycle, Limits
 from services.controller.core import ControllerCore
 from services.estimator.core import EstimatorCore
-from services.robot.backends import make_backend
+from services.robot.backends import make_backend, make_controller_kinematics
 from services.robot.rtde import RtdeCore
 from services.supervisor.core import SupervisorCore, SupervisorInputs
 
@@ -28,6 +29,7 @@ Progress = Callable[[int, int, dict[str, float]], None]
 class RunResult:
     summary: dict[str, Any]
     series: dict[str, np.ndarray]
+    digests: tuple[str, ...] = ()  # per tick: sha256 of the telemetry message as sent on the wire
 
 
 @dataclass
@@ -42,14 +44,10 @@ class Cores:
 
 def make_cores(cfg: Config) -> Cores:
     backend = make_backend(cfg)
-    kin, gains = backend.kinematics, cfg.controller
-
-    def ik(q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, r_des: np.ndarray) -> np.ndarray:
-        return solve_cfg(kin, q, v_des, p_des, r_des, gains).qd
-
+    kin, ik, _ = make_controller_kinematics(cfg)
     return Cores(
         robot=RtdeCore(backend.plant, cfg),
-        controller=ControllerCore(cfg, backend.kinematics, ik),
+        controller=ControllerCore(cfg, kin, ik),
         estimator=EstimatorCore(cfg),
         supervisor=SupervisorCore(cfg),
     )
@@ -65,7 +63,9 @@ def max_ticks(cfg: Config) -> int:
     return cfg.ft.tare_ticks + 2 + math.ceil(run_s / cfg.robot.dt_s)
 
 
-def run_inprocess(cfg: Config, progress: Progress | None = None) -> RunResult:
+def run_inprocess(
+    cfg: Config, progress: Progress | None = None, on_tick: Callable[[int], None] | None = None
+) -> RunResult:
     """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
     supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
     [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2))."""
@@ -76,6 +76,7 @@ def run_inprocess(cfg: Config, progress: Progress | None = None) -> RunResult:
     limits_prev = initial_limits(cores.supervisor)
     p_plus_prev = None
     pending = None
+    digests: list[str] = []
     cores.supervisor.arm()
     duration_s = nominal_duration_s(cfg.task)
     for k in range(n_max):
@@ -83,8 +84,11 @@ def run_inprocess(cfg: Config, progress: Progress | None = None) -> RunResult:
         p_plus = cores.estimator.step(out.telemetry)
         limits = cores.supervisor.step(k, SupervisorInputs(out.telemetry, state, p_plus_prev))
         series.record(out.telemetry, limits_prev, state, cores.robot.reading.box_pos)
+        digests.append(hashlib.sha256(encode(out.telemetry)).hexdigest()[:16])
         enabled = limits.lifecycle == Lifecycle.RUNNING
         state = cores.robot.tick(pending, enabled, limits.veto)
+        if on_tick is not None:
+            on_tick(k)  # e.g. the viewer and frame writer (services/robot/viewer.py)
         pending, limits_prev, p_plus_prev = out.speedj, limits, p_plus
         if progress is not None and k % 500 == 0:
             p_axis = float(limits.p_plus_w[cfg.task.axis])
@@ -95,4 +99,12 @@ def run_inprocess(cfg: Config, progress: Progress | None = None) -> RunResult:
             break
     data = series.data()
     summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
-    return RunResult(summary, data)
+    return RunResult(summary, data, tuple(digests))
+
+
+def first_divergence(a: tuple[str, ...], b: tuple[str, ...]) -> int | None:
+    """The first tick whose telemetry differs between two runs (None if they agree)."""
+    for k, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            return k
+    return None if len(a) == len(b) else min(len(a), len(b))

@@ -29,6 +29,28 @@ def _mujoco(cfg: Config) -> Backend:
     return Backend(plant, Ur10eKinematics(plant.xml))  # one model: the same MJCF
 
 
+def make_controller_kinematics(cfg: Config):
+    """(kinematics, ik, n_joints) for the controller, built from the same model as the plant."""
+    from common.ik import solve_cfg
+
+    if cfg.robot.env == "pointmass":
+        from common.kinematics import CartesianKinematics
+        from services.robot.plants.pointmass import QD_MAX
+
+        kin = CartesianKinematics(QD_MAX)
+    else:
+        from common.kinematics import Ur10eKinematics
+        from services.robot.plants import ur10e_model
+
+        kin = Ur10eKinematics(ur10e_model.mjcf(cfg))
+    gains = cfg.controller
+
+    def ik(q, v_des, p_des, r_des):
+        return solve_cfg(kin, q, v_des, p_des, r_des, gains).qd
+
+    return kin, ik, kin.n
+
+
 BACKENDS: dict[str, Callable[[Config], Backend]] = {"pointmass": _pointmass, "mujoco": _mujoco}
 
 

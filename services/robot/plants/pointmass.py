@@ -10,6 +10,7 @@ from services.robot.plants.human import human_force
 
 G = 9.81  # [m/s^2]
 HOME = np.array([0.6, -0.8, 0.1])  # tool start [m], the same region the UR10e push uses
+QD_MAX = np.full(3, 1.0)  # axis speed limits [m/s]
 
 
 class PointmassPlant:
@@ -25,7 +26,7 @@ class PointmassPlant:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.axis = cfg.task.axis
-        self.qd_max = np.full(3, 1.0)  # [m/s]
+        self.qd_max = QD_MAX.copy()
         self.rng = np.random.default_rng(cfg.scenario.seed)
         self.reset()
 
