@@ -45,7 +45,9 @@ class RobotConfig:
     accel_max: float = num(0.1, 40.0, 40.0)  # hard joint acceleration limit [rad/s^2]
     protective_stop_decel: float = num(0.1, 40.0, 15.0)  # fixed stop deceleration [rad/s^2]
     unlock_delay_s: float = num(0.0, 60.0, 5.0)  # UR refuses unlock for 5 s
-    rtde_port: int = num(0, 65535, 0)  # 0 = no RTDE wire server
+    rtde_port: int = num(0, 65535, 0)  # 0 = no RTDE wire server (ur_rtde clients need 30004)
+    ur_host: str = ""  # the real UR10e's address, for `upaa run robot-ur`
+    ur_watchdog_hz: float = num(1.0, 500.0, 50.0)  # ur_rtde's setWatchdog(min_frequency)
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,7 @@ class ScenarioConfig:
     ft_noise_n: float = num(0.0, 10.0, 0.0)  # std of sensor noise [N]
     ft_bias_n: float = num(-20.0, 20.0, 0.0)  # constant sensor bias on every force axis [N]
     seed: int = num(0, 2**31 - 1, 0)
+    ft_pull_s: float = num(0.0, 3600.0, 0.0)  # fault injection: the CAN F/T goes silent then; 0 = never
 
 
 @dataclass(frozen=True)

@@ -175,6 +175,7 @@ _SPECS: dict[type, _Spec] = {
                 "drawn_j": "f",
                 "stored_j": "f",
                 "tau_s": "fpos",
+                "ft_stale": "bool",
             },
         ),
         _spec(Stop, "stop", {"seq": "seq", "reason": "str"}),

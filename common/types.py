@@ -117,3 +117,4 @@ class Telemetry:
     drawn_j: float  # cumulative energy drawn from the tank [J]
     stored_j: float  # cumulative energy offered to the tank (before the T+ cap) [J]
     tau_s: float = 0.0  # task clock after this tick [s]: x_d(tau) is the reference
+    ft_stale: bool = False  # the F/T source went silent: the controller froze (the supervisor vetoes)

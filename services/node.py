@@ -101,6 +101,7 @@ class Node:
         self.metrics: dict[str, float] = {}
         self.bad: dict[str, messages.RateLimitedLog] = {}
         self._handles: list[Any] = []
+        self.closers: list[Callable[[], None]] = []  # e.g. CAN buses, closed before the session
         self._encoding = zenoh.Encoding(messages.ENCODING)
         self._attachment = self.zid.encode()
         block = mode == "lockstep"  # lockstep never drops; realtime prefers the newest data
@@ -208,6 +209,9 @@ class Node:
         signal.signal(signal.SIGTERM, on_signal)
 
     def close(self) -> None:
+        for closer in reversed(self.closers):
+            with contextlib.suppress(Exception):
+                closer()
         for handle in reversed(self._handles):
             with contextlib.suppress(Exception):  # already gone with the session
                 handle.undeclare()

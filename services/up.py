@@ -9,7 +9,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,7 @@ class Recorder:
 
     cfg: Config
     state: dict[int, RobotState] = field(default_factory=dict)
+    state_t: dict[int, float] = field(default_factory=dict)  # time.monotonic() at arrival
     box: dict[int, Any] = field(default_factory=dict)
     telemetry: dict[int, tuple[Telemetry, bytes]] = field(default_factory=dict)
     limits: dict[int, Limits] = field(default_factory=dict)
@@ -113,11 +114,15 @@ class Recorder:
             return lambda m, raw: store.__setitem__(m.seq, value(m, raw))
 
         return [
-            session.declare_subscriber(k.state, on(RobotState, put(self.state, lambda m, r: m))),
+            session.declare_subscriber(k.state, on(RobotState, put(self.state, self._stamp))),
             session.declare_subscriber(k.truth, on(messages.Truth, put(self.box, lambda m, r: m.box_pos))),
             session.declare_subscriber(k.telemetry, on(Telemetry, put(self.telemetry, lambda m, r: (m, r)))),
             session.declare_subscriber(k.limits, on(Limits, put(self.limits, lambda m, r: m))),
         ]
+
+    def _stamp(self, state: RobotState, raw: bytes) -> RobotState:
+        self.state_t[state.seq] = time.monotonic()
+        return state
 
     def progress_fields(self) -> dict[str, float]:
         axis = self.cfg.task.axis
@@ -160,13 +165,6 @@ def build_result(rec: Recorder, end: int, extra: dict[str, Any]) -> RunResult:
     return RunResult(summary, data, tuple(digests))
 
 
-def robot_metrics(session: zenoh.Session, cfg: Config) -> dict[str, float]:
-    for reply in session.get(Keys(cfg.robot.id).status("robot"), timeout=2.0):
-        if reply.ok is not None:
-            return messages.decode(messages.Status, reply.ok.payload).metrics
-    return {}
-
-
 def latency_fields(m: dict[str, float], ticks: int) -> dict[str, Any]:
     return {
         "deadline_miss_ratio": m.get("misses", 0.0) / max(ticks, 1),
@@ -174,63 +172,107 @@ def latency_fields(m: dict[str, float], ticks: int) -> dict[str, Any]:
     }
 
 
+class System:
+    """A running system: the router, the four services and a recorder (a context manager).
+
+    Leaving the context stops every child by its process group, robot first, even on error.
+    """
+
+    def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False) -> None:
+        if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
+            cfg = replace(
+                cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
+            )
+        self.cfg, self.mode, self.lowlatency = cfg, mode, lowlatency
+        self.children: list[Child] = []
+        self.session: zenoh.Session | None = None
+        self.rec = Recorder(cfg)
+        self.keys = Keys(cfg.robot.id)
+        self._tmp = tempfile.TemporaryDirectory(prefix="upaa-up-")
+        self.workdir = Path(self._tmp.name)
+        self.endpoint = ""
+
+    def __enter__(self) -> System:
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        config = self.workdir / "config.toml"
+        config.write_text(dump_toml(self.cfg))
+        port = zenoh_config.free_port()
+        self.endpoint = zenoh_config.endpoint(port)
+        router = spawn("router", ["run", "router", "--port", str(port)], self.workdir)
+        self.children.append(router)
+        wait_for_line(router, "router listening", 30.0)
+        self.session = zenoh.open(zenoh_config.build("client", connect=[self.endpoint]))
+        self._handles = self.rec.attach(self.session)
+        args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config)]
+        args += ["--lowlatency"] if self.lowlatency else []
+        for name in START_ORDER:
+            self.children.append(spawn(name, ["run", name, *args], self.workdir))
+
+    def child(self, name: str) -> Child:
+        return next(c for c in self.children if c.name == name)
+
+    def status(self, service: str, timeout_s: float = 1.0) -> messages.Status | None:
+        for reply in self.session.get(self.keys.status(service), timeout=timeout_s):
+            if reply.ok is not None:
+                return messages.decode(messages.Status, reply.ok.payload)
+        return None
+
+    def check_alive(self) -> None:
+        dead = [c for c in self.children if not c.alive()]
+        if dead:
+            logs = "\n".join(f"--- {c.name}:\n{c.tail(8)}" for c in self.children)
+            raise UpError(f"{dead[0].name} exited with {dead[0].proc.returncode}\n{logs}")
+
+    def wait_for_end(self, progress=None, timeout_s: float | None = None) -> int:
+        """The last tick of the scenario, as the in-process runner would have it."""
+        duration, n_max = nominal_duration_s(self.cfg.task), max_ticks(self.cfg)
+        timeout_s = timeout_s or 120.0 + 20.0 * n_max * self.cfg.robot.dt_s
+        deadline = time.monotonic() + timeout_s
+        while True:
+            end = self.rec.end_tick(duration, n_max)
+            if end is not None:
+                return end
+            self.check_alive()
+            if time.monotonic() > deadline:
+                raise UpError(f"the run did not finish within {timeout_s:.0f} s")
+            if progress is not None and self.rec.telemetry:
+                progress(max(self.rec.telemetry), n_max, self.rec.progress_fields())
+            time.sleep(0.2)
+
+    def result(self, end: int) -> RunResult:
+        status = self.status("robot", 2.0)
+        metrics = status.metrics if status else {}
+        extra = latency_fields(metrics, int(metrics.get("ticks", end + 1)))
+        veto = self.rec.veto()
+        extra["veto_reason"] = veto.veto_reason if veto else ""
+        result = build_result(self.rec, end, extra)
+        result.summary["vetoed"] = result.summary["vetoed"] or veto is not None
+        return result
+
+    def close(self) -> None:
+        by_name = {c.name: c for c in self.children}
+        for name in (*STOP_ORDER, "router"):
+            if name in by_name:
+                by_name[name].stop()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self._tmp.cleanup()
+
+
 def run_distributed(cfg: Config, mode: str = "lockstep", progress=None, lowlatency: bool = False,
                     timeout_s: float | None = None) -> RunResult:  # fmt: skip
     """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot."""
-    duration, n_max = nominal_duration_s(cfg.task), max_ticks(cfg)
-    timeout_s = timeout_s or 120.0 + 20.0 * n_max * cfg.robot.dt_s
-    children: list[Child] = []
-    with tempfile.TemporaryDirectory(prefix="upaa-up-") as tmp:
-        workdir = Path(tmp)
-        (workdir / "config.toml").write_text(dump_toml(cfg))
-        port = zenoh_config.free_port()
-        endpoint = zenoh_config.endpoint(port)
-        router = spawn("router", ["run", "router", "--port", str(port)], workdir)
-        children.append(router)
-        session = None
-        try:
-            wait_for_line(router, "router listening", 30.0)
-            session = zenoh.open(zenoh_config.build("client", connect=[endpoint]))
-            rec = Recorder(cfg)
-            handles = rec.attach(session)
-            common = ["--connect", endpoint, "--mode", mode, "--config", str(workdir / "config.toml")]
-            common += ["--lowlatency"] if lowlatency else []
-            for name in START_ORDER:
-                children.append(spawn(name, ["run", name, *common], workdir))
-            end = _wait_for_end(rec, children, duration, n_max, timeout_s, progress)
-            metrics = robot_metrics(session, cfg)
-            _stop_all(children)
-            for h in handles:
-                h.undeclare()
-            extra = latency_fields(metrics, int(metrics.get("ticks", end + 1)))
-            veto = rec.veto()
-            extra["veto_reason"] = veto.veto_reason if veto else ""
-            return build_result(rec, end, extra)
-        finally:
-            _stop_all(children)
-            if session is not None:
-                session.close()
-
-
-def _wait_for_end(rec, children, duration, n_max, timeout_s, progress) -> int:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        end = rec.end_tick(duration, n_max)
-        if end is not None:
-            return end
-        dead = [c for c in children if not c.alive()]
-        if dead:
-            logs = "\n".join(f"--- {c.name}:\n{c.tail(8)}" for c in children)
-            raise UpError(f"{dead[0].name} exited with {dead[0].proc.returncode}\n{logs}")
-        if time.monotonic() > deadline:
-            raise UpError(f"the run did not finish within {timeout_s:.0f} s")
-        if progress is not None and rec.telemetry:
-            progress(max(rec.telemetry), n_max, rec.progress_fields())
-        time.sleep(0.2)
-
-
-def _stop_all(children: list[Child]) -> None:
-    by_name = {c.name: c for c in children}
-    for name in (*STOP_ORDER, "router"):
-        if name in by_name:
-            by_name[name].stop()
+    with System(cfg, mode, lowlatency) as system:
+        end = system.wait_for_end(progress, timeout_s)
+        return system.result(end)

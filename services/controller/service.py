@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import gc
+import time
+from dataclasses import replace
 
 from common.types import Limits, RobotState
 from services.controller.core import ControllerCore
+from services.controller.ft_source import make_ft_source
 from services.node import Mailbox, Node, run_service, serve
 from services.realtime import tune_process
 from services.robot.backends import make_controller_kinematics
@@ -33,13 +36,29 @@ def run(node: Node) -> int:
         put_speedj(out.speedj)  # speedj first: it is on the robot's critical path
         put_telemetry(out.telemetry)
 
+    sources = []  # the F/T source, opened once the robot (which serves the CAN adapter) is READY
+
+    def measured(state: RobotState) -> tuple[RobotState, bool]:
+        """The state with the configured F/T source's wrench, and whether that source is stale."""
+        ft = sources[0]
+        ft.request(state)
+        now = state.timestamp if node.mode == "lockstep" else time.monotonic()
+        wrench = ft.read(now)
+        if wrench is not None:
+            measured.last = wrench
+        stale = ft.stale(now) or measured.last is None
+        return (state if stale else replace(state, actual_TCP_force=measured.last)), stale
+
+    measured.last = None
+
     def handle(state: RobotState) -> None:
+        state, ft_stale = measured(state)
         if node.mode == "lockstep":  # tick k uses limits(k-1), exactly as in process
             lim = first if state.seq == 0 else limits.wait_seq(state.seq - 1, DEADLOCK_S, node.stop).msg
         else:  # realtime: the newest approved limits
             newest = limits.newest()
             lim = newest.msg if newest else first
-        out = core.step(state, lim)
+        out = core.step(state, lim, ft_stale)
         answered[state.seq] = out
         answered.pop(state.seq - 8, None)
         node.ticks += 1
@@ -48,6 +67,13 @@ def run(node: Node) -> int:
     def body() -> None:
         node.announce()
         node.wait_for_peers(PEERS, timeout_s=60.0)
+        # rtde: actual_TCP_force; can: SYNC, then wait for the TPDO pair. Lockstep waits long enough
+        # that load never changes the result (staleness still counts ticks); realtime half a period.
+        wait_ms = 200.0 if node.mode == "lockstep" else 0.5e3 * cfg.robot.dt_s
+        sources.append(
+            make_ft_source(cfg.ft, wait_ms=wait_ms) if cfg.ft.source == "can" else make_ft_source(cfg.ft)
+        )
+        node.closers.append(sources[0].close)
         gc.collect()
         gc.freeze()
         resend = lambda seq: publish(answered[seq]) if seq in answered else None  # noqa: E731

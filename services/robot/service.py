@@ -36,8 +36,27 @@ class RobotShell:
         self.stops_seen = 0
         self.latency = LatencyLog()
         self.published_t: dict[int, float] = {}
+        self.ft_device = self._ft_device()
+
+    def _ft_device(self):
+        """With ft.source = "can", the F/T sensor answers SYNC on an emulated SLCAN adapter."""
+        ft = self.cfg.ft
+        if ft.source != "can":
+            return None
+        from services.robot.ft_can_sensor import FtCanDevice
+
+        prefix = "socket://127.0.0.1:"
+        if not ft.can_channel.startswith(prefix):
+            raise ValueError(f"ft.can_channel must be {prefix}PORT for the stand-in, got {ft.can_channel!r}")
+        device = FtCanDevice(port=int(ft.can_channel[len(prefix) :]), node_id=ft.can_node_id)
+        self.node.closers.append(device.close)
+        return device
 
     def publish(self, state: RobotState) -> None:
+        if self.ft_device is not None:
+            self.ft_device.set_wrench(state.actual_TCP_force)  # before state(k): SYNC(k) gets w(k)
+            pull_s = self.cfg.scenario.ft_pull_s
+            self.ft_device.sensor.answering = not (pull_s > 0.0 and state.timestamp >= pull_s)
         self.published_t[state.seq] = time.monotonic()
         self.put_state(state)
         self.put_truth(Truth(state.seq, self.core.reading.box_pos))

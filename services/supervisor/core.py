@@ -9,7 +9,7 @@ import numpy as np
 
 from common import tank
 from common.config import Config
-from common.types import Lifecycle, Limits, PPlus, RobotState, Telemetry
+from common.types import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
 
 M_AXES = 3
 HISTORY = 256  # limits kept to check which ones a telemetry message used
@@ -77,7 +77,7 @@ class SupervisorCore:
             self.veto_reason = ""
             self.lifecycle = Lifecycle.ARMED
             self.countdown = self.cfg.ft.tare_ticks
-        self._advance_lifecycle()
+        self._advance_lifecycle(inp.state)
         limits = Limits(
             seq=k,
             p_plus_w=self.p_plus.copy(),
@@ -97,8 +97,10 @@ class SupervisorCore:
         self.vetoes.append((k, reason))
         self.lifecycle = Lifecycle.STOPPED
 
-    def _advance_lifecycle(self) -> None:
-        if self.lifecycle == Lifecycle.ARMED:
+    def _advance_lifecycle(self, st: RobotState | None) -> None:
+        """ARMED counts down to RUNNING only while the robot reports a normal safety mode."""
+        robot_ok = st is None or st.safety_mode == SAFETY_MODE_NORMAL
+        if self.lifecycle == Lifecycle.ARMED and robot_ok:
             self.countdown -= 1
             if self.countdown <= 0:
                 self.lifecycle = Lifecycle.RUNNING
@@ -132,7 +134,8 @@ class SupervisorCore:
             )
 
     def estimator_fallback(self) -> bool:
-        return self._estimator_silent_s > self.cfg.supervisor.estimator_hold_s
+        """The estimator is missing: p_plus is being held, then decayed to p_plus_initial."""
+        return self._estimator_silent_s > 0.0
 
     def _check(self, inp: SupervisorInputs) -> str:
         """The first failed check's reason code, or "" when everything is clear."""
@@ -142,6 +145,8 @@ class SupervisorCore:
         if running and inp.stale:
             return "stale_" + sorted(inp.stale)[0]
         tel, st = inp.telemetry, inp.state
+        if tel is not None and running and tel.ft_stale:
+            return "stale_ft"
         if tel is not None and running and tel.running:
             reason = self._check_telemetry(tel)
             if reason:
@@ -170,6 +175,8 @@ class SupervisorCore:
         force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
         if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
             return "nonfinite_state"
+        if st.safety_mode != SAFETY_MODE_NORMAL:
+            return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
         if -float(force @ speed) > float(np.sum(self.p_plus)) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:

@@ -51,6 +51,7 @@ def telemetry(m: int = 6):
         FIN,
         FIN,
         st.floats(0.0, 1e6),
+        st.booleans(),
     )
 
 
@@ -101,7 +102,19 @@ def sample(cls):
         Limits: Limits(3, np.full(6, 0.4), 1.0, 0.5, 20.0),
         PPlus: PPlus(3, np.full(6, 0.4)),
         Telemetry: Telemetry(
-            3, 2, True, *[np.zeros(6)] * 12, np.ones(6), np.ones(6), 1.0, np.zeros(6), 0.0, 0.0, 0.0, 1.5
+            3,
+            2,
+            True,
+            *[np.zeros(6)] * 12,
+            np.ones(6),
+            np.ones(6),
+            1.0,
+            np.zeros(6),
+            0.0,
+            0.0,
+            0.0,
+            1.5,
+            False,
         ),
         M.Stop: M.Stop(3, "test"),
         M.Veto: M.Veto(3, "power_margin", 12.5),

@@ -1,0 +1,214 @@
+"""The distributed system with a real router and processes: equivalence, kill switch, crashes, garbage."""
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common import messages
+from common.config import load_config
+from common.types import Limits, RobotState, SpeedJ
+from services import tools
+from services.sim import first_divergence, run_inprocess
+from services.up import System, run_distributed
+
+pytestmark = pytest.mark.integration
+
+POINTMASS = ['robot.env="pointmass"']
+LONG = [*POINTMASS, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10.0, 1.5]", "tank.initial_j=100",
+        "tank.t_max_j=200"]  # fmt: skip
+STOPPED = 1e-3  # [m/s]: "stopped" is a TCP speed below 1 mm/s
+
+
+def cfg(*sets, controller="upaa"):
+    return load_config(overrides=list(sets), controller=controller)
+
+
+def speed(state: RobotState) -> float:
+    return float(np.linalg.norm(state.actual_TCP_speed[:3]))
+
+
+def wait_until(system: System, predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        system.check_alive()
+        time.sleep(0.002)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def newest(system: System) -> tuple[RobotState, float]:
+    k = max(system.rec.state)
+    return system.rec.state[k], system.rec.state_t[k]
+
+
+def first_stopped_after(system: System, t0: float):
+    """Arrival time of the first state after t0 whose TCP speed is below 1 mm/s."""
+    for k in sorted(system.rec.state_t):
+        t = system.rec.state_t[k]
+        if t > t0 and speed(system.rec.state[k]) < STOPPED:
+            return t
+    return None
+
+
+def moving_system(mode="realtime"):
+    """A started system whose push is under way; the caller closes it (it closes itself on failure)."""
+    system = System(cfg(*LONG), mode).__enter__()
+    try:
+        wait_until(system, lambda: system.rec.state and speed(newest(system)[0]) > 0.03, 60.0, "the push")
+    except BaseException:
+        system.close()
+        raise
+    return system
+
+
+@pytest.mark.parametrize("env", ["pointmass", "mujoco"])
+def test_lockstep_run_equals_the_inprocess_run(env):
+    c = cfg(f'robot.env="{env}"', "task.distance=0.2")
+    local, remote = run_inprocess(c), run_distributed(c, "lockstep")
+    assert first_divergence(local.digests, remote.digests) is None
+    assert remote.summary["ticks"] == local.summary["ticks"]
+    for key, value in local.summary.items():
+        if isinstance(value, float):
+            assert remote.summary[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert remote.summary[key] == value, key
+
+
+def test_realtime_run_completes_and_reports_its_deadline_misses():
+    c = cfg(*POINTMASS, "task.distance=0.3")
+    s = run_distributed(c, "realtime").summary
+    local = run_inprocess(c).summary
+    assert not s["vetoed"] and s["veto_reason"] == "", s
+    # late commands are applied late, so the realtime push differs a little from the lockstep one
+    assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03)
+    assert 0.0 <= s["deadline_miss_ratio"] <= 1.0
+    assert 0.0 < s["e2e_latency_us"]["p50"] <= s["e2e_latency_us"]["p99"] <= s["e2e_latency_us"]["max"]
+
+
+def test_kill_stops_the_robot_within_100_ms_and_reset_resumes_only_when_clear():
+    system = moving_system()
+    try:
+        sent = tools.kill(system.endpoint, system.cfg.robot.id, reason="test")
+        t0 = sent.message["t_monotonic"]
+        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 2.0, "the robot to stop")
+        assert t1 - t0 <= 0.100, f"stopped {1e3 * (t1 - t0):.1f} ms after the kill"
+        held, _ = newest(system)
+        time.sleep(0.5)
+        now, _ = newest(system)
+        assert speed(now) < STOPPED
+        assert np.linalg.norm(now.actual_TCP_pose[:3] - held.actual_TCP_pose[:3]) < 1e-3
+        assert now.safety_mode == 3  # PROTECTIVE_STOP, latched
+        tools.reset(system.endpoint, system.cfg.robot.id)
+        # the protective stop may not be unlocked for 5 s: no motion before then
+        time.sleep(max(0.0, 4.5 - (time.monotonic() - t1)))
+        assert speed(newest(system)[0]) < STOPPED
+        wait_until(system, lambda: speed(newest(system)[0]) > 0.01, 10.0, "motion to resume after reset")
+    finally:
+        system.close()
+
+
+@pytest.mark.parametrize(("victim", "limit_ms"), [("controller", "watchdog"), ("supervisor", "heartbeat")])
+def test_losing_a_process_stops_the_robot(victim, limit_ms):
+    system = moving_system()
+    try:
+        budget_s = 0.050 + 1e-3 * (system.cfg.robot.watchdog_ms if limit_ms == "watchdog"
+                                   else system.cfg.supervisor.heartbeat_timeout_ms)  # fmt: skip
+        t0 = time.monotonic()
+        os.killpg(system.child(victim).proc.pid, signal.SIGKILL)
+        t1 = wait_until(
+            system_without(system, victim), lambda: first_stopped_after(system, t0), 2.0, "a stop"
+        )
+        assert t1 - t0 <= budget_s, f"stopped {1e3 * (t1 - t0):.1f} ms after SIGKILL of the {victim}"
+        time.sleep(0.5)
+        for child in system.children:
+            assert child.alive() or child.name == victim, f"{child.name} died too"
+    finally:
+        system.close()
+
+
+def test_losing_the_estimator_engages_the_fallback_within_100_ms():
+    system = moving_system()
+    try:
+        t0 = time.monotonic()
+        os.killpg(system.child("estimator").proc.pid, signal.SIGKILL)
+
+        def engaged():
+            st = system.status("supervisor", 0.5)
+            return st is not None and st.metrics.get("estimator_fallback") == 1.0 and time.monotonic()
+
+        t1 = wait_until(system_without(system, "estimator"), engaged, 2.0, "the estimator fallback")
+        assert t1 - t0 <= 0.100, f"fallback after {1e3 * (t1 - t0):.1f} ms"
+        time.sleep(0.5)
+        assert all(c.alive() for c in system.children if c.name != "estimator")
+        lim: Limits = system.rec.limits[max(system.rec.limits)]
+        assert not lim.veto and np.all(lim.p_plus_w <= system.cfg.controller.p_max)
+    finally:
+        system.close()
+
+
+class system_without:  # noqa: N801 - reads as a phrase at the call site
+    """The system, with one child expected dead (check_alive ignores it)."""
+
+    def __init__(self, system: System, victim: str) -> None:
+        self.system, self.victim = system, victim
+
+    def check_alive(self) -> None:
+        dead = [c.name for c in self.system.children if not c.alive() and c.name != self.victim]
+        assert not dead, f"{dead} died"
+
+
+def garbage_payloads(n_joints: int) -> list[bytes]:
+    bad_state = RobotState(0.0, 1, *[np.zeros(n_joints + 4)] * 2, *[np.zeros(6)] * 3)
+    nan_speedj = messages.encode(SpeedJ(1, np.zeros(n_joints), 1.0)).replace(
+        b"\x00" * 8, b"\x00\x00\x00\x00\x00\x00\xf8\x7f", 1
+    )
+    return [
+        os.urandom(64),  # random bytes
+        messages.encode(bad_state),  # wrong shapes
+        nan_speedj,  # a NaN inside a valid-looking command
+        b"\x92\x01\x02",  # msgpack, but not a map
+        messages.encode(Limits(1, np.full(7, np.nan), 1.0, 1.0, 1.0)),  # NaN and a wrong length
+        bytes(200_000),  # huge: rejected before decoding
+    ]
+
+
+def test_malformed_payloads_change_nothing():
+    c = cfg(*POINTMASS, "task.distance=0.2")
+    local = run_inprocess(c)
+    with System(c, "lockstep") as system:
+        keys = system.keys
+        targets = [keys.state, keys.speedj, keys.limits, keys.telemetry, keys.p_plus, keys.kill, keys.reset,
+                   keys.stop, keys.veto, keys.truth]  # fmt: skip
+        stop = threading.Event()
+
+        def spray():
+            pubs = [system.session.declare_publisher(k) for k in targets]
+            while not stop.is_set():
+                for pub in pubs:
+                    for payload in garbage_payloads(3):
+                        pub.put(payload)
+                time.sleep(0.01)
+            for pub in pubs:
+                pub.undeclare()
+
+        thread = threading.Thread(target=spray, daemon=True)
+        thread.start()
+        try:
+            end = system.wait_for_end()
+            rejected = {name: system.status(name).rejected for name in ("robot", "controller", "supervisor",
+                                                                       "estimator")}  # fmt: skip
+        finally:
+            stop.set()
+            thread.join(5.0)
+        remote = system.result(end)
+    assert all(count > 0 for count in rejected.values()), rejected
+    assert first_divergence(local.digests, remote.digests) is None
+    assert remote.summary["median_abs_eps"] == local.summary["median_abs_eps"]
+    assert remote.summary["box_travel_m"] == local.summary["box_travel_m"]
+    assert not remote.summary["vetoed"]
