@@ -1,0 +1,588 @@
+"""An RTDE wire server (port 30004 protocol v2) on loopback, so tools written for a UR read the stand-in."""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import logging
+import math
+import selectors
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from common import types as T
+from common.types import RobotState
+
+log = logging.getLogger(__name__)
+
+# Packet framing (reference/UR10E.md, "RTDE data"): big-endian uint16 size (header included) + uint8 type.
+HEADER = struct.Struct(">HB")
+MAX_PACKET = 16384  # a request larger than this is garbage (ur_rtde's default 'O' request is 1116 B)
+PROTOCOL_VERSION = 2  # the only RTDE protocol version served (ur_rtde 1.6.5 asks for 2)
+MAX_FREQUENCY_HZ = 500.0  # the e-Series controller rate (reference/UR10E.md, "The control period")
+JOINT_RUNNING, JOINT_IDLE = 253, 255  # UR joint_mode codes (RTDE guide); not carried by RobotState
+ROBOT_MODE_POWER_ON = 4  # reference/UR10E.md, "State codes"
+
+_FMT = {
+    "BOOL": "?",
+    "UINT8": "B",
+    "UINT32": "I",
+    "UINT64": "Q",
+    "INT32": "i",
+    "DOUBLE": "d",
+    "VECTOR3D": "3d",
+    "VECTOR6D": "6d",
+    "VECTOR6INT32": "6i",
+    "VECTOR6UINT32": "6I",
+}
+_VECTOR = {"VECTOR3D", "VECTOR6D", "VECTOR6INT32", "VECTOR6UINT32"}
+Getter = Callable[[RobotState], Any]
+
+
+def _vec6(a: np.ndarray) -> tuple[float, ...]:
+    """Six doubles: a 3-joint (pointmass) vector is padded with zeros, a longer one truncated."""
+    v = [float(x) for x in np.ravel(a)[:6]]
+    return tuple(v + [0.0] * (6 - len(v)))
+
+
+def _const(value: Any) -> Getter:
+    return lambda _s: value
+
+
+def _status_bits(s: RobotState) -> int:
+    """robot_status_bits: bit 0 power on, bit 1 program running (RTDE guide)."""
+    return int(s.robot_mode >= ROBOT_MODE_POWER_ON) | (int(s.runtime_state == T.RUNTIME_PLAYING) << 1)
+
+
+def _output_table() -> dict[str, tuple[str, Getter]]:
+    """Every output ur_rtde 1.6.5's RTDEReceiveInterface may request by default, and a few more.
+
+    What RobotState carries is served from it; target_* mirror the actual values; ft_raw_wrench
+    mirrors actual_TCP_force (base frame, not the raw tool frame); everything not simulated
+    (currents, voltages, temperatures, I/O, registers, payload) is a constant zero.
+    """
+    z3, z6 = (0.0,) * 3, (0.0,) * 6
+    t: dict[str, tuple[str, Getter]] = {
+        "timestamp": ("DOUBLE", lambda s: float(s.timestamp)),
+        "actual_q": ("VECTOR6D", lambda s: _vec6(s.actual_q)),
+        "actual_qd": ("VECTOR6D", lambda s: _vec6(s.actual_qd)),
+        "actual_TCP_pose": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_pose)),
+        "actual_TCP_speed": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_speed)),
+        "actual_TCP_force": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_force)),
+        "target_q": ("VECTOR6D", lambda s: _vec6(s.actual_q)),
+        "target_qd": ("VECTOR6D", lambda s: _vec6(s.actual_qd)),
+        "target_TCP_pose": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_pose)),
+        "target_TCP_speed": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_speed)),
+        "ft_raw_wrench": ("VECTOR6D", lambda s: _vec6(s.actual_TCP_force)),
+        "tcp_force_scalar": ("DOUBLE", lambda s: float(np.linalg.norm(_vec6(s.actual_TCP_force)[:3]))),
+        "robot_mode": ("INT32", lambda s: int(s.robot_mode)),
+        "safety_mode": ("INT32", lambda s: int(s.safety_mode)),
+        "safety_status": ("INT32", lambda s: int(s.safety_mode)),
+        "safety_status_bits": ("UINT32", lambda s: int(s.safety_status_bits)),
+        "runtime_state": ("UINT32", lambda s: int(s.runtime_state)),
+        "robot_status_bits": ("UINT32", _status_bits),
+        "joint_mode": (
+            "VECTOR6INT32",
+            lambda s: (JOINT_RUNNING if s.robot_mode == T.ROBOT_MODE_RUNNING else JOINT_IDLE,) * 6,
+        ),
+        "speed_scaling": ("DOUBLE", _const(1.0)),
+        "target_speed_fraction": ("DOUBLE", _const(1.0)),
+    }
+    for name in (
+        "target_qdd",
+        "target_current",
+        "target_moment",
+        "actual_current",
+        "joint_control_output",
+        "joint_temperatures",
+        "actual_joint_voltage",
+        "payload_inertia",
+    ):
+        t[name] = ("VECTOR6D", _const(z6))
+    for name in ("actual_tool_accelerometer", "payload_cog", "elbow_position", "elbow_velocity"):
+        t[name] = ("VECTOR3D", _const(z3))
+    for name in (
+        "actual_execution_time",
+        "actual_momentum",
+        "actual_main_voltage",
+        "actual_robot_voltage",
+        "actual_robot_current",
+        "standard_analog_input0",
+        "standard_analog_input1",
+        "standard_analog_output0",
+        "standard_analog_output1",
+        "io_current",
+        "payload",
+        "tool_analog_input0",
+        "tool_analog_input1",
+        "tool_output_current",
+        "tool_temperature",
+        "joint_position_deviation_ratio",
+        "collision_detection_ratio",
+    ):
+        t[name] = ("DOUBLE", _const(0.0))
+    for name in ("actual_digital_input_bits", "actual_digital_output_bits"):
+        t[name] = ("UINT64", _const(0))
+    for name in (
+        "analog_io_types",
+        "tool_mode",
+        "tool_analog_input_types",
+        "script_control_line",
+        "output_bit_registers0_to_31",
+        "output_bit_registers32_to_63",
+        "input_bit_registers0_to_31",
+        "input_bit_registers32_to_63",
+    ):
+        t[name] = ("UINT32", _const(0))
+    t["tool_output_voltage"] = ("INT32", _const(0))
+    for i in range(48):
+        for io in ("output", "input"):
+            t[f"{io}_int_register_{i}"] = ("INT32", _const(0))
+            t[f"{io}_double_register_{i}"] = ("DOUBLE", _const(0.0))
+    for i in range(64, 128):
+        for io in ("output", "input"):
+            t[f"{io}_bit_register_{i}"] = ("BOOL", _const(False))
+    return t
+
+
+def _input_table() -> dict[str, str]:
+    """The input names accepted by 'I' (values are accepted and not applied to the stand-in)."""
+    t = {
+        "speed_slider_mask": "UINT32",
+        "speed_slider_fraction": "DOUBLE",
+        "external_force_torque": "VECTOR6D",
+        "standard_analog_output_0": "DOUBLE",
+        "standard_analog_output_1": "DOUBLE",
+        "input_bit_registers0_to_31": "UINT32",
+        "input_bit_registers32_to_63": "UINT32",
+    }
+    for name in (
+        "standard_digital_output_mask",
+        "standard_digital_output",
+        "configurable_digital_output_mask",
+        "configurable_digital_output",
+        "tool_digital_output_mask",
+        "tool_digital_output",
+        "standard_analog_output_mask",
+        "standard_analog_output_type",
+    ):
+        t[name] = "UINT8"
+    for i in range(48):
+        t[f"input_int_register_{i}"] = "INT32"
+        t[f"input_double_register_{i}"] = "DOUBLE"
+    for i in range(64, 128):
+        t[f"input_bit_register_{i}"] = "BOOL"
+    return t
+
+
+OUTPUTS = _output_table()
+INPUTS = _input_table()
+
+
+@dataclass(frozen=True)
+class _Recipe:
+    recipe_id: int
+    names: tuple[str, ...]
+    packer: struct.Struct  # recipe id, then the fields in recipe order
+    getters: tuple[tuple[Getter, bool], ...]  # (getter, is_vector)
+    period_s: float  # 1 / frequency, on the robot clock
+
+    def packet(self, s: RobotState) -> bytes:
+        values: list[Any] = [self.recipe_id]
+        for get, vector in self.getters:
+            v = get(s)
+            values.extend(v) if vector else values.append(v)
+        body = self.packer.pack(*values)
+        return HEADER.pack(HEADER.size + len(body), ord("U")) + body
+
+
+def output_recipe(recipe_id: int, names: list[str], frequency_hz: float) -> _Recipe:
+    types = [OUTPUTS[n][0] for n in names]
+    return _Recipe(
+        recipe_id,
+        tuple(names),
+        struct.Struct(">B" + "".join(_FMT[t] for t in types)),
+        tuple((OUTPUTS[n][1], t in _VECTOR) for n, t in zip(names, types, strict=True)),
+        1.0 / frequency_hz,
+    )
+
+
+class _Garbage(Exception):
+    """A protocol violation: the client is disconnected and counted."""
+
+
+@dataclass
+class RtdeServerCounters:
+    connections: int = 0
+    disconnects: int = 0  # every closed client, garbage included
+    garbage_disconnects: int = 0  # bad size, unknown type, truncated, oversize or malformed payload
+    rejected_connections: int = 0  # past max_clients
+    slow_disconnects: int = 0  # a reader so slow that even replies piled up
+    requests: int = 0
+    packets_sent: int = 0
+    packets_dropped: int = 0  # 'U' packets skipped for a slow reader (a UR skips them too)
+    inputs_received: int = 0  # client 'U' packets for an input recipe (accepted, not applied)
+    bad_states: int = 0  # published states that did not serialize (skipped)
+    last_garbage: str = ""
+
+
+@dataclass(eq=False)
+class _Client:
+    sock: socket.socket
+    peer: str
+    inbuf: bytearray = field(default_factory=bytearray)
+    out: bytearray = field(default_factory=bytearray)
+    partial_since: float | None = None
+    want_write: bool = False
+    next_id: int = 1
+    recipe: _Recipe | None = None
+    inputs: dict[int, tuple[tuple[str, ...], int]] = field(default_factory=dict)  # id -> (names, size)
+    started: bool = False
+    last_state: RobotState | None = None
+    last_ts: float = -math.inf
+    last_send: float = -math.inf
+
+
+class RtdeServer:
+    """Serves any number of RTDE clients from one selector thread; `publish` is O(1) for the robot tick.
+
+    A started client gets the newest published state, decimated to its requested frequency on the
+    robot clock; while nothing new is published, the newest state is re-sent every keepalive_s so a
+    client's read timeout (ur_rtde: 2.5 s) never trips while the simulation is paused.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        controller_version: tuple[int, int, int, int] = (5, 20, 0, 0),
+        max_clients: int = 16,
+        keepalive_s: float = 0.5,
+        partial_timeout_s: float = 1.0,
+        max_out_bytes: int = 256 * 1024,
+    ) -> None:
+        if not ipaddress.ip_address(host).is_loopback:
+            raise ValueError(f"the RTDE server binds loopback only, got {host!r}")
+        self.counters = RtdeServerCounters()
+        self.version = tuple(int(v) for v in controller_version)
+        self.max_clients, self.keepalive_s = max_clients, keepalive_s
+        self.partial_timeout_s, self.max_out = partial_timeout_s, max_out_bytes
+        self._latest: RobotState | None = None
+        self._clients: dict[socket.socket, _Client] = {}
+        self._inputs_in_use: dict[str, _Client] = {}
+        self._closing = threading.Event()
+        self._log_t = -math.inf
+        self._listener = socket.create_server((host, port), backlog=16)
+        self._listener.setblocking(False)
+        self.host, self.port = self._listener.getsockname()[:2]
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._listener, selectors.EVENT_READ, "accept")
+        self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        self._thread = threading.Thread(target=self._run, name=f"rtde-server:{self.port}", daemon=True)
+        self._thread.start()
+
+    # -- the robot's side -----------------------------------------------------------------------
+    def publish(self, state: RobotState) -> None:
+        """Hand the newest state to the server thread (kept by reference: do not mutate its arrays)."""
+        self._latest = state
+        with contextlib.suppress(OSError):  # a wake-up is already pending, or the server is closed
+            self._wake_w.send(b"\0")
+
+    @property
+    def client_count(self) -> int:
+        return len(self._clients)
+
+    def close(self) -> None:
+        """Stop the thread and close every socket; safe to call twice."""
+        self._closing.set()
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"\0")
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(5.0)
+        self._wake_w.close()
+
+    def __enter__(self) -> RtdeServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the server thread ----------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._closing.is_set():
+                for key, mask in self._sel.select(timeout=0.05):
+                    if key.data == "accept":
+                        self._accept()
+                    elif key.data == "wake":
+                        self._drain_wake()
+                    else:
+                        self._service(key.data, mask)
+                self._stream()
+                self._expire_partials()
+        finally:
+            for client in list(self._clients.values()):
+                self._drop(client, "server closing")
+            self._sel.close()
+            self._listener.close()
+            self._wake_r.close()
+
+    def _service(self, client: _Client, mask: int) -> None:
+        try:
+            if mask & selectors.EVENT_WRITE and client.sock in self._clients:
+                self._flush(client)
+            if mask & selectors.EVENT_READ and client.sock in self._clients:
+                self._read(client)
+        except Exception:  # a bug must cost one client, never the server
+            log.exception("RTDE client %s: internal error", client.peer)
+            self._drop(client, "internal error")
+
+    def _drain_wake(self) -> None:
+        try:
+            while self._wake_r.recv(4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                sock, peer = self._listener.accept()
+            except (BlockingIOError, OSError):
+                return
+            if len(self._clients) >= self.max_clients:
+                self.counters.rejected_connections += 1
+                sock.close()
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(sock, f"{peer[0]}:{peer[1]}")
+            self._clients[sock] = client
+            self._sel.register(sock, selectors.EVENT_READ, client)
+            self.counters.connections += 1
+
+    def _drop(self, client: _Client, reason: str = "", garbage: bool = False) -> None:
+        if self._clients.pop(client.sock, None) is None:
+            return
+        self.counters.disconnects += 1
+        if garbage:
+            self.counters.garbage_disconnects += 1
+            self.counters.last_garbage = f"{client.peer}: {reason}"
+            now = time.monotonic()
+            if now - self._log_t > 5.0:  # rate-limited
+                self._log_t = now
+                log.warning(
+                    "RTDE client %s disconnected: %s (%d so far)",
+                    client.peer,
+                    reason,
+                    self.counters.garbage_disconnects,
+                )
+        for name in [n for n, c in self._inputs_in_use.items() if c is client]:
+            del self._inputs_in_use[name]
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(client.sock)
+        client.sock.close()
+
+    def _read(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            truncated = bool(client.inbuf)
+            self._drop(client, "truncated packet" if truncated else "", garbage=truncated)
+            return
+        client.inbuf += data
+        consumed = False
+        try:
+            while len(client.inbuf) >= HEADER.size:
+                size, kind = HEADER.unpack_from(client.inbuf)
+                if size < HEADER.size:
+                    raise _Garbage(f"bad size {size}")
+                if size > MAX_PACKET:
+                    raise _Garbage(f"oversize packet ({size} B)")
+                if kind not in self._HANDLERS:
+                    raise _Garbage(f"unknown packet type 0x{kind:02x}")
+                if len(client.inbuf) < size:
+                    break
+                payload = bytes(client.inbuf[HEADER.size : size])
+                del client.inbuf[:size]
+                consumed = True
+                reply = self._HANDLERS[kind](self, client, payload)
+                if reply is not None:
+                    self.counters.requests += 1
+                    self._send(client, HEADER.pack(HEADER.size + len(reply), kind) + reply)
+                if client.sock not in self._clients:
+                    return
+        except _Garbage as exc:
+            self._drop(client, str(exc), garbage=True)
+            return
+        if not client.inbuf:
+            client.partial_since = None
+        elif consumed or client.partial_since is None:  # the stall clock runs from the last whole packet
+            client.partial_since = time.monotonic()
+
+    def _expire_partials(self) -> None:
+        now = time.monotonic()
+        for client in list(self._clients.values()):
+            if client.partial_since is not None and now - client.partial_since > self.partial_timeout_s:
+                self._drop(client, "truncated packet (stalled)", garbage=True)
+
+    def _send(self, client: _Client, data: bytes) -> None:
+        client.out += data
+        if len(client.out) > 4 * self.max_out:
+            self.counters.slow_disconnects += 1
+            self._drop(client, "reader too slow")
+            return
+        self._flush(client)
+
+    def _flush(self, client: _Client) -> None:
+        try:
+            sent = client.sock.send(client.out) if client.out else 0
+            del client.out[:sent]
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._drop(client)
+            return
+        want = bool(client.out)
+        if want != client.want_write:
+            client.want_write = want
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
+            self._sel.modify(client.sock, events, client)
+
+    def _stream(self) -> None:
+        state = self._latest
+        if state is None:
+            return
+        now = time.monotonic()
+        for client in list(self._clients.values()):
+            recipe = client.recipe
+            if not client.started or recipe is None:
+                continue
+            fresh = state is not client.last_state
+            due = fresh and (
+                state.timestamp - client.last_ts >= recipe.period_s - 1e-6 or state.timestamp < client.last_ts
+            )
+            if not (due or now - client.last_send >= self.keepalive_s):
+                continue
+            if len(client.out) > self.max_out:
+                self.counters.packets_dropped += 1
+                continue
+            client.last_state, client.last_ts, client.last_send = state, state.timestamp, now
+            try:
+                packet = recipe.packet(state)
+            except (struct.error, TypeError, ValueError, OverflowError) as exc:
+                self.counters.bad_states += 1
+                log.warning("RTDE: state seq %s does not serialize: %s", state.seq, exc)
+                continue
+            self.counters.packets_sent += 1
+            self._send(client, packet)
+
+    # -- requests: each returns the one reply payload, or None for packets that take none ---------
+    def _on_version(self, client: _Client, payload: bytes) -> bytes:
+        if len(payload) != 2:
+            raise _Garbage("'V' needs a uint16 protocol version")
+        return bytes([struct.unpack(">H", payload)[0] == PROTOCOL_VERSION])
+
+    def _on_urcontrol(self, client: _Client, payload: bytes) -> bytes:
+        if payload:
+            raise _Garbage("'v' takes no payload")
+        return struct.pack(">4I", *self.version)
+
+    def _on_outputs(self, client: _Client, payload: bytes) -> bytes:
+        if len(payload) < 8:
+            raise _Garbage("'O' needs a double frequency")
+        frequency = struct.unpack_from(">d", payload)[0]
+        if not (math.isfinite(frequency) and frequency > 0.0):
+            raise _Garbage(f"'O' frequency must be > 0, got {frequency}")
+        names = _names(payload[8:])
+        types = [OUTPUTS[n][0] if n in OUTPUTS else "NOT_FOUND" for n in names]
+        recipe_id = 0
+        if "NOT_FOUND" not in types:
+            recipe_id = self._new_id(client)
+            client.recipe = output_recipe(recipe_id, names, min(frequency, MAX_FREQUENCY_HZ))
+        return bytes([recipe_id]) + ",".join(types).encode()
+
+    def _on_inputs(self, client: _Client, payload: bytes) -> bytes:
+        names = _names(payload)
+        types = []
+        for n in names:
+            owner = self._inputs_in_use.get(n)
+            types.append(
+                "NOT_FOUND" if n not in INPUTS else "IN_USE" if owner not in (None, client) else INPUTS[n]
+            )
+        recipe_id = 0
+        if all(t in _FMT for t in types):
+            recipe_id = self._new_id(client)
+            size = struct.calcsize(">B" + "".join(_FMT[t] for t in types))
+            client.inputs[recipe_id] = (tuple(names), size)
+            self._inputs_in_use.update(dict.fromkeys(names, client))
+        return bytes([recipe_id]) + ",".join(types).encode()
+
+    def _on_start(self, client: _Client, payload: bytes) -> bytes:
+        if payload:
+            raise _Garbage("'S' takes no payload")
+        ok = client.recipe is not None or bool(client.inputs)
+        client.started = ok
+        client.last_state, client.last_ts = None, -math.inf
+        return bytes([ok])
+
+    def _on_pause(self, client: _Client, payload: bytes) -> bytes:
+        if payload:
+            raise _Garbage("'P' takes no payload")
+        client.started = False
+        return b"\x01"
+
+    def _on_data(self, client: _Client, payload: bytes) -> None:
+        recipe = client.inputs.get(payload[0]) if payload else None
+        if recipe is None or len(payload) != recipe[1]:
+            raise _Garbage("'U' for no input recipe of this client, or of the wrong size")
+        self.counters.inputs_received += 1
+        return None
+
+    def _on_text(self, client: _Client, payload: bytes) -> None:
+        return None  # a client's log message: accepted and ignored
+
+    def _new_id(self, client: _Client) -> int:
+        if client.next_id > 255:
+            raise _Garbage("more than 255 recipes")
+        client.next_id += 1
+        return client.next_id - 1
+
+    _HANDLERS: dict[int, Callable[[RtdeServer, _Client, bytes], bytes | None]] = {
+        ord("V"): _on_version,
+        ord("v"): _on_urcontrol,
+        ord("O"): _on_outputs,
+        ord("I"): _on_inputs,
+        ord("S"): _on_start,
+        ord("P"): _on_pause,
+        ord("U"): _on_data,
+        ord("M"): _on_text,
+    }
+
+
+def _names(raw: bytes) -> list[str]:
+    """Comma-joined ASCII names; ur_rtde leaves a trailing comma, so a last empty name is dropped."""
+    try:
+        names = raw.decode("ascii").split(",")
+    except UnicodeDecodeError:
+        raise _Garbage("names are not ASCII") from None
+    if names and names[-1] == "":
+        names.pop()
+    if not names:
+        raise _Garbage("a setup with no names")
+    return names
