@@ -37,6 +37,9 @@ class RtdeCore:
         self.plant, self.cfg = plant, cfg
         self.dt = cfg.robot.dt_s
         self.n = plant.n_joints
+        # Timing is counted in whole ticks: summed float seconds made the watchdog trip after 10 or
+        # 11 ticks depending on when the command came. 20 ms = 10 ticks at 500 Hz.
+        self.watchdog_ticks = max(1, math.ceil(cfg.robot.watchdog_ms * 1e-3 / self.dt - 1e-9))
         self.counters = RtdeCounters()
         self.reset()
 
@@ -46,8 +49,8 @@ class RtdeCore:
         self.qd_cmd = np.zeros(self.n)  # the profile's current joint velocity [rad/s]
         self.qd_target = np.zeros(self.n)
         self.accel = self.cfg.robot.protective_stop_decel
-        self.last_cmd_t = -math.inf
-        self.expires_t = math.inf
+        self.last_cmd_seq: float = -math.inf  # tick of the last accepted command
+        self.expires_seq: float = math.inf  # first tick after a speedj with t > 0 ran out
         self.protective = False
         self.stop_t = -math.inf
         self.reading = self.plant.reset()
@@ -66,12 +69,14 @@ class RtdeCore:
             return False
         self.qd_target = np.asarray(cmd.qd, dtype=float).copy()
         self.accel = min(float(cmd.a), self.cfg.robot.accel_max)
-        self.last_cmd_t = self.t
-        self.expires_t = self.t + cmd.t if cmd.t > 0.0 else math.inf
+        self.last_cmd_seq = self.seq
+        self.expires_seq = self.seq + max(1, math.ceil(cmd.t / self.dt - 1e-9)) if cmd.t > 0.0 else math.inf
         self.counters.accepted += 1
         return True
 
     def speed_stop(self, a: float | None = None) -> None:
+        if self.protective:
+            return  # a latched stop keeps its fixed deceleration
         self.qd_target = np.zeros(self.n)
         self.accel = min(a if a and a > 0 else self.cfg.robot.protective_stop_decel, self.cfg.robot.accel_max)
 
@@ -84,23 +89,28 @@ class RtdeCore:
 
     def unlock_protective_stop(self) -> bool:
         """Refused for unlock_delay_s after the stop, and while still moving, as on a UR."""
-        if not self.protective or self.t - self.stop_t < self.cfg.robot.unlock_delay_s:
+        early = self.t - self.stop_t < self.cfg.robot.unlock_delay_s - 1e-9
+        if not self.protective or early or np.any(self.qd_cmd != 0.0):
             return False
         self.protective = False
-        self.last_cmd_t = -math.inf
+        self.last_cmd_seq = -math.inf
         return True
 
     def _validate(self, cmd: SpeedJ) -> str:
-        qd = np.asarray(cmd.qd)
+        try:
+            qd = np.asarray(cmd.qd, dtype=float)
+            a, t = float(cmd.a), float(cmd.t)
+        except (TypeError, ValueError):
+            return "speedj has non-numeric values"
         if qd.shape != (self.n,):
             return f"speedj qd must have {self.n} values, got shape {qd.shape}"
-        if not (np.all(np.isfinite(qd)) and math.isfinite(cmd.a) and math.isfinite(cmd.t)):
+        if not (np.all(np.isfinite(qd)) and math.isfinite(a) and math.isfinite(t)):
             return "speedj has non-finite values"
         if np.any(np.abs(qd) > self.plant.qd_max + 1e-9):
             return "speedj qd exceeds the joint speed limits"
-        if not 0.0 < cmd.a <= self.cfg.robot.accel_max:
-            return f"speedj a must be in (0, {self.cfg.robot.accel_max}] rad/s^2, got {cmd.a}"
-        if cmd.t < 0.0:
+        if not 0.0 < a <= self.cfg.robot.accel_max:
+            return f"speedj a must be in (0, {self.cfg.robot.accel_max}] rad/s^2, got {a}"
+        if t < 0.0:
             return "speedj t must be >= 0"
         return ""
 
@@ -124,17 +134,17 @@ class RtdeCore:
         self._watchdog()
         self._ramp()
         self.reading = self.plant.step(self.qd_cmd, self.dt, self.t)
-        self.t += self.dt
         self.seq += 1
+        self.t = self.seq * self.dt
         return self.state()
 
     def _watchdog(self) -> None:
-        idle_s = self.t - self.last_cmd_t
-        stale = idle_s > self.cfg.robot.watchdog_ms * 1e-3 or self.t >= self.expires_t
-        if stale and np.any(self.qd_target != 0.0):
+        """A stop at the fixed deceleration when speedj's t ran out or no command came for watchdog_ms."""
+        starved = self.seq - self.last_cmd_seq >= self.watchdog_ticks
+        if (starved or self.seq >= self.expires_seq) and np.any(self.qd_target != 0.0):
             self.qd_target = np.zeros(self.n)
             self.accel = self.cfg.robot.protective_stop_decel
-            self.counters.watchdog_stops += 1
+            self.counters.watchdog_stops += int(starved)  # an expired t is a normal end, not a watchdog trip
 
     def _ramp(self) -> None:
         """Move qd_cmd towards qd_target with the leading axis at accel (others in proportion)."""

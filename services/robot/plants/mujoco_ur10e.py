@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import weakref
 
 import mujoco
 import numpy as np
@@ -15,6 +16,12 @@ from services.robot.plants.human import human_force
 # Anti-windup: the integrated position reference may lead q by at most this much [rad]. Normal
 # tracking errors are ~1e-4 rad; the window only matters once a joint saturates its torque.
 REF_WINDOW = 0.01
+_latest: weakref.ref[MujocoUr10ePlant] | None = None  # the newest plant; the viewer attaches to it
+
+
+def latest_plant() -> MujocoUr10ePlant | None:
+    """The most recently built plant, alive (the per-tick viewer hook finds its model and data here)."""
+    return _latest() if _latest is not None else None
 
 
 class MujocoUr10ePlant:
@@ -57,7 +64,27 @@ class MujocoUr10ePlant:
         self._quat = np.zeros(4)
         self._rotvec = np.zeros(3)
         self._vel = np.zeros(6)
+        self._inv_qd_max = 1.0 / self.qd_max
+        self._views()
         self.rng = np.random.default_rng(cfg.scenario.seed)
+        global _latest
+        _latest = weakref.ref(self)
+
+    def _views(self) -> None:
+        """Views into MjData, taken once: each attribute access costs ~0.5 us on the 500 Hz path.
+
+        MjData's buffers live as long as the MjData (mj_resetData does not move them)."""
+        d = self.data
+        self._ctrl_v, self._ctrl_p = d.ctrl[0::2], d.ctrl[1::2]
+        self._act_v = d.act[self._act[0] : self._act[-1] + 1] if np.all(np.diff(self._act) == 1) else None
+        self._q_v, self._qd_v, self._box_v = d.qpos[:6], d.qvel[:6], d.qpos[6:9]
+        self._xfrc_v = d.xfrc_applied[self._box, :3]
+        self._tcp_xmat, self._tcp_xpos = d.site_xmat[self._tcp], d.site_xpos[self._tcp]
+        self._flange_rot = d.site_xmat[self._flange].reshape(3, 3)
+        self._f_v = d.sensordata[self._f_adr : self._f_adr + 3]
+        self._t_v = d.sensordata[self._t_adr : self._t_adr + 3]
+        self._ft = np.empty((3, 3))  # columns: sensed force, sensed torque, tool CoM (flange frame)
+        self._ft[:, 2] = self._tool_com
 
     def reset(self) -> PlantReading:
         m, d = self.model, self.data
@@ -74,16 +101,22 @@ class MujocoUr10ePlant:
         """ceil(dt / physics_substep_s) sub-steps holding qd_target (scaled into qd_max)."""
         m, d = self.model, self.data
         qd = np.asarray(qd_target, dtype=float)
-        ratio = float(np.max(np.abs(qd) / self.qd_max))
+        ratio = float((np.abs(qd) * self._inv_qd_max).max())
         if ratio > 1.0:
             qd = qd / ratio
-        d.ctrl[0::2] = qd
-        d.ctrl[1::2] = qd
+        self._ctrl_v[:] = qd
+        self._ctrl_p[:] = qd
         n = max(1, math.ceil(dt / self.h - 1e-9))
-        d.xfrc_applied[self._box, :3] = -human_force(t + 0.5 * dt, self.cfg.scenario) * self._push
+        push = human_force(t + 0.5 * dt, self.cfg.scenario)
+        if push or self._xfrc_v.any():
+            self._xfrc_v[:] = -push * self._push
         mujoco.mj_step(m, d, n)
-        q = d.qpos[:6]
-        d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
+        q = self._q_v
+        if self._act_v is not None:  # in place: np.clip with fancy indexing costs ~5 us
+            act = self._act_v
+            np.minimum(np.maximum(act, q - REF_WINDOW, out=act), q + REF_WINDOW, out=act)
+        else:
+            d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
         mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
         return self._read()
 
@@ -94,40 +127,30 @@ class MujocoUr10ePlant:
         on its parent) in the flange frame. The tool's balance, F_wrist + F_env + m g = m a,
         gives F_env - m a = -F_wrist - m g: tool inertia stays in, as on a real sensor.
         """
-        d, sd = self.data, self.data.sensordata
-        rot = d.site_xmat[self._flange].reshape(3, 3)
-        f_on_tool = rot @ sd[self._f_adr : self._f_adr + 3]
-        t_on_tool = rot @ sd[self._t_adr : self._t_adr + 3]
-        lx, ly, lz = rot @ self._tool_com
-        wx, wy, wz = self._tool_weight
+        ft = self._ft
+        ft[:, 0] = self._f_v
+        ft[:, 1] = self._t_v
+        base = self._flange_rot @ ft  # one product for the force, the torque and the lever
+        lx, ly, lz = base[:, 2].tolist()
+        wx, wy, wz = self._tool_weight.tolist()
         out = np.empty(6)
-        out[:3] = -f_on_tool - self._tool_weight
-        out[3:] = -t_on_tool
+        np.subtract(-base[:, 0], self._tool_weight, out=out[:3])
+        np.negative(base[:, 1], out=out[3:])
         out[3] -= ly * wz - lz * wy  # minus lever x weight (np.cross costs ~10 us)
         out[4] -= lz * wx - lx * wz
         out[5] -= lx * wy - ly * wx
         return out
 
     def _read(self) -> PlantReading:
-        m, d, sc = self.model, self.data, self.cfg.scenario
-        mujoco.mju_mat2Quat(self._quat, d.site_xmat[self._tcp])
+        sc = self.cfg.scenario
+        mujoco.mju_mat2Quat(self._quat, self._tcp_xmat)
         mujoco.mju_quat2Vel(self._rotvec, self._quat, 1.0)
-        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._vel, 0)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._vel, 0)
         wrench = self.tool_wrench()
-        wrench[:3] += sc.ft_bias_n
+        if sc.ft_bias_n:
+            wrench[:3] += sc.ft_bias_n
         if sc.ft_noise_n > 0.0:
             wrench[:3] += self.rng.normal(0.0, sc.ft_noise_n, 3)
-        pose = np.empty(6)
-        pose[:3] = d.site_xpos[self._tcp]
-        pose[3:] = self._rotvec
-        speed = np.empty(6)
-        speed[:3] = self._vel[3:]
-        speed[3:] = self._vel[:3]
-        return PlantReading(
-            q=d.qpos[:6].copy(),
-            qd=d.qvel[:6].copy(),
-            tcp_pose=pose,
-            tcp_speed=speed,
-            tcp_force=wrench,
-            box_pos=d.qpos[6:9].copy(),
-        )
+        pose = np.concatenate((self._tcp_xpos, self._rotvec))
+        speed = np.concatenate((self._vel[3:], self._vel[:3]))
+        return PlantReading(self._q_v.copy(), self._qd_v.copy(), pose, speed, wrench, self._box_v.copy())
