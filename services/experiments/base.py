@@ -1,0 +1,221 @@
+"""Shared machinery of the experiments: output folder, per-run files, manifest, progress, resume."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.config import Config, load_config
+from common.series import save_npz
+from common.summary import write_summary
+from services.progress import ProgressLine
+from services.sim import RunResult, run_inprocess
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class ExperimentError(RuntimeError):
+    """An experiment cannot run as asked (e.g. --distributed without services.up)."""
+
+
+def distributed_runner() -> Callable[..., RunResult]:
+    try:
+        from services.up import run_distributed  # written by the lead; not part of this package
+    except ImportError as exc:
+        raise ExperimentError(
+            "--distributed needs services.up.run_distributed(cfg) -> RunResult, which this checkout "
+            f"does not provide yet ({exc}); run without --distributed for the in-process runner"
+        ) from None
+    return run_distributed
+
+
+def _git(*cmd: str) -> str | None:
+    try:
+        out = subprocess.run(["git", *cmd], cwd=REPO, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def version_info() -> dict[str, Any]:
+    """The package version and, when the code runs from a git checkout, its commit."""
+    try:
+        version = importlib.metadata.version("upaa")
+    except importlib.metadata.PackageNotFoundError:
+        version = None
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "upaa_version": version,
+        "git_commit": _git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
+
+
+def stopped_early(data: Mapping[str, np.ndarray], cfg: Config) -> bool:
+    """The run ended before its reference did and before the timeout: the supervisor vetoed it.
+
+    (RunResult's summary can miss such a veto: the runner stops on the veto before recording it.)
+    """
+    from common.reference import nominal_duration_s
+    from services.sim import max_ticks
+
+    task, a = cfg.task, cfg.task.axis
+    goal = task.speed * nominal_duration_s(task)
+    if not task.back_and_forth:
+        goal = min(goal, task.distance)
+    travel = float(data["x_d"][-1, a] - data["x_d"][0, a])
+    short = len(data["t"]) < max_ticks(cfg) and abs(travel) < goal - 2.0 * task.speed * cfg.robot.dt_s
+    return bool(np.any(data["vetoed"] > 0.5)) or (not task.back_and_forth and short)
+
+
+def load_run(out: Path, name: str) -> RunResult:
+    summary = json.loads((out / f"{name}.json").read_text())
+    with np.load(out / f"{name}.npz") as npz:
+        series = {key: npz[key] for key in npz.files}
+    return RunResult(summary, series)
+
+
+@dataclass
+class Experiment:
+    """One experiment's output folder: each run is written as it ends and logged in manifest.json."""
+
+    name: str
+    out: Path
+    args: argparse.Namespace
+    planned: int = 0
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        old = self.out / "manifest.json"
+        runs = json.loads(old.read_text()).get("runs", {}) if self.resume and old.exists() else {}
+        self.manifest = {
+            "experiment": self.name,
+            "command": ["upaa", *sys.argv[1:]] if Path(sys.argv[0]).name == "upaa" else sys.argv,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "status": "running",
+            **version_info(),
+            "runs": runs,
+            "outputs": [],
+        }
+        self.done = 0
+        self.write_manifest()
+
+    @property
+    def resume(self) -> bool:
+        return bool(getattr(self.args, "resume", False))
+
+    def config(
+        self, sets: Sequence[str] = (), controller: str | None = None, fixed: Sequence[str] = ()
+    ) -> Config:
+        """The file, the experiment's defaults (sets), --env, the user's --set, then what the
+        experiment varies from run to run (fixed), which the user's --set must not override."""
+        env = [f'robot.env="{self.args.env}"'] if getattr(self.args, "env", None) else []
+        user = getattr(self.args, "sets", None) or []
+        merged = [*sets, *env, *user, *fixed]
+        return load_config(getattr(self.args, "config", None), merged, controller=controller)
+
+    def write_manifest(self) -> None:
+        self.manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        tmp = self.out / "manifest.json.tmp"
+        tmp.write_text(json.dumps(self.manifest, indent=2, default=list) + "\n")
+        tmp.replace(self.out / "manifest.json")
+
+    def log(self, text: str) -> None:
+        if not getattr(self.args, "quiet", False):
+            print(text, file=sys.stderr, flush=True)
+
+    def run(self, name: str, cfg: Config) -> RunResult:
+        """Run (or, with --resume, reload) one configuration and write <name>.json/.npz at once."""
+        self.done += 1
+        tag = f"[{self.done}/{self.planned or '?'}] {self.name}/{name}"
+        entry = self.manifest["runs"].get(name, {})
+        files = (self.out / f"{name}.json", self.out / f"{name}.npz")
+        if self.resume and entry.get("config_hash") == cfg.hash() and all(f.exists() for f in files):
+            self.log(f"{tag}: finished earlier, reloaded")
+            return load_run(self.out, name)
+        quiet = getattr(self.args, "quiet", False)
+        start = time.monotonic()
+        progress = None if quiet else ProgressLine(tag)
+        if getattr(self.args, "distributed", False):
+            result = distributed_runner()(cfg, progress=progress)  # lockstep: bit-equal to in-process
+        else:
+            result = run_inprocess(cfg, progress)
+        if progress:
+            progress.done()
+        wall = time.monotonic() - start
+        if stopped_early(result.series, cfg) and not result.summary["vetoed"]:
+            result.summary["vetoed"] = True  # the runner stops on a veto before it records the row
+        write_summary(files[0], result.summary)
+        save_npz(files[1], result.series)
+        self.manifest["runs"][name] = {
+            "config_hash": cfg.hash(),
+            "config": cfg.to_dict(),
+            "mode": "distributed" if getattr(self.args, "distributed", False) else "inprocess",
+            "wall_s": round(wall, 3),
+            "files": [f.name for f in files],
+        }
+        self.write_manifest()
+        s = result.summary
+        self.log(
+            f"{tag}: done in {wall:.1f} s, sim {s['sim_time_s']:.1f} s, median|eps| "
+            f"{s['median_abs_eps']:.3f}, box {s['box_travel_m']:.3f} m, vetoed {s['vetoed']}"
+        )
+        return result
+
+    def finish(self, outputs: Sequence[Path], status: str = "complete") -> None:
+        self.manifest["outputs"] = sorted({*self.manifest["outputs"], *(p.name for p in outputs)})
+        self.manifest["status"] = status
+        self.write_manifest()
+
+
+def fmt(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def summary_table(summaries: Mapping[str, Mapping[str, Any]]) -> str:
+    """Rows = summary fields, columns = runs."""
+    names = list(summaries)
+    keys = [k for k in next(iter(summaries.values())) if k not in ("controller", "scenario")]
+    return md_table(["field", *names], [[k, *(summaries[n].get(k) for n in names)] for k in keys])
+
+
+def provenance(exp: Experiment) -> str:
+    m = exp.manifest
+    commit = (m["git_commit"] or "unknown")[:12] + (" (dirty tree)" if m["git_dirty"] else "")
+    hashes = ", ".join(f"{n}: `{r['config_hash']}`" for n, r in m["runs"].items())
+    return (
+        f"Command: `{' '.join(m['command'])}`  \nupaa {m['upaa_version']}, commit {commit}.  \n"
+        f"Config hashes: {hashes}. Full configs in `manifest.json`.\n"
+    )
+
+
+def save_figure(fig: Any, path: Path, dpi: int = 100) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

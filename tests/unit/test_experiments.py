@@ -1,0 +1,134 @@
+"""`upaa experiment pushing|hrc|sweep` on shortened point-mass scenarios: files, fields, figures, manifest."""
+
+import json
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from services.cli import main
+
+PM = ["--env", "pointmass", "--quiet"]
+SHORT = ["--set", "task.distance=0.3"]
+SUMMARY_FIELDS = {"controller", "median_abs_eps", "peak_requested_power_w", "mean_gamma_last_2s", "vetoed"}
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """Every Figure saved during the test, captured as savefig is called."""
+    saved: dict[str, Figure] = {}
+    original = Figure.savefig
+
+    def spy(self, fname, *args, **kwargs):
+        saved[str(fname).rsplit("/", 1)[-1]] = self
+        return original(self, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", spy)
+    return saved
+
+
+def check_figures(out, figures, names):
+    for name in names:
+        path = out / name
+        assert path.stat().st_size > 5000, name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        fig = figures[name]
+        axes = [ax for ax in fig.axes if ax.has_data()]
+        assert axes, name
+        for ax in axes:
+            assert ax.get_title(), (name, "title")
+            assert ax.get_ylabel(), (name, "ylabel")
+        assert any(ax.get_xlabel() for ax in axes), (name, "xlabel")
+        assert any(ax.get_legend() for ax in axes) or name == "fig5.png", (name, "legend")
+
+
+def check_manifest(out, runs):
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "complete"
+    assert m["upaa_version"] and "git_commit" in m
+    for name in runs:
+        entry = m["runs"][name]
+        assert len(entry["config_hash"]) == 16 and entry["config"]["robot"]["env"] == "pointmass"
+    return m
+
+
+def test_pushing(tmp_path, figures, capsys):
+    out = tmp_path / "push"
+    assert main(["experiment", "pushing", "--out", str(out), *PM, *SHORT]) == 0
+    for name in ("standard", "vaa", "upaa"):
+        summary = json.loads((out / f"{name}.json").read_text())
+        assert set(summary) >= SUMMARY_FIELDS and summary["controller"] == name
+        with np.load(out / f"{name}.npz") as series:
+            assert {"t", "eps", "p_plus", "gamma_star", "kd"} <= set(series.files)
+    table = (out / "results.md").read_text()
+    assert "| median_abs_eps |" in table and "| standard | vaa | upaa |" in table
+    check_figures(out, figures, ["fig3.png", "fig4.png", "fig5.png"])
+    check_manifest(out, ["standard", "vaa", "upaa"])
+    # a rerun with --resume reloads the finished runs
+    capsys.readouterr()
+    assert main(["experiment", "pushing", "--out", str(out), "--resume", "--env", "pointmass", *SHORT]) == 0
+    assert capsys.readouterr().err.count("finished earlier") == 3
+
+
+def test_hrc(tmp_path, figures):
+    out = tmp_path / "hrc"
+    sets = ["task.distance=0.6", "scenario.human_start_s=1.0", "scenario.human_ramp_s=0.5",
+            "scenario.human_hold_s=1.0", "scenario.human_release_s=0.5",
+            "scenario.human_peak_n=120"]  # fmt: skip
+    argv = ["experiment", "hrc", "--out", str(out), *PM, "--bisect-steps", "1"]
+    assert main([*argv, *(a for s in sets for a in ("--set", s))]) == 0
+    report = json.loads((out / "hrc.json").read_text())
+    for name in ("vaa", "upaa"):
+        c = report["controllers"][name]
+        assert {"reversed", "vetoed", "human_at_reversal_n", "max_kp", "max_w_ff_n", "threshold"} <= set(c)
+        assert {"lo_n", "hi_n"} <= set(c["threshold"])
+    assert "more_compliant" in report and "| controller |" in (out / "hrc.md").read_text()
+    check_figures(out, figures, ["fig8.png"])
+    m = check_manifest(out, ["vaa", "upaa"])
+    peaks = {n: r["config"]["scenario"]["human_peak_n"] for n, r in m["runs"].items() if "_peak_" in n}
+    assert len(peaks) >= 2 and all(float(n.split("_")[-1][:-1]) == p for n, p in peaks.items()), peaks
+
+
+def test_sweep(tmp_path, figures):
+    out = tmp_path / "sweep"
+    argv = ["experiment", "sweep", "--out", str(out), *PM, "--masses", "1,2", "--frictions", "0.3",
+            "--laws", "headroom", "--set", "task.distance=0.4"]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((out / "sweep.json").read_text())
+    assert len(report["cases"]) == 2
+    assert {"mean_p_plus_w", "mean_applied_w", "need_w", "kd", "mean_gamma", "median_abs_eps"} <= set(
+        report["cases"][0]
+    )
+    assert set(report["verdict"]) == {"headroom"}
+    assert "| headroom |" in (out / "sweep.md").read_text()
+    check_figures(out, figures, ["sweep_power.png", "sweep_error.png"])
+    check_manifest(out, ["headroom_m1_mu0.3", "headroom_m2_mu0.3"])
+
+
+def test_distributed_without_services_up_fails_clearly(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "services.up", None)  # as if the module did not exist
+    out = tmp_path / "dist"
+    assert main(["experiment", "pushing", "--out", str(out), *PM, *SHORT, "--distributed"]) == 2
+    assert "services.up.run_distributed" in capsys.readouterr().err
+    assert json.loads((out / "manifest.json").read_text())["status"] == "failed"
+
+
+def test_interrupt_keeps_finished_runs(tmp_path, monkeypatch):
+    import services.experiments.base as base
+
+    real, calls = base.run_inprocess, []
+
+    def interrupt_second(cfg, progress=None):
+        calls.append(cfg.controller.kind)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(cfg, progress)
+
+    monkeypatch.setattr(base, "run_inprocess", interrupt_second)
+    out = tmp_path / "int"
+    assert main(["experiment", "pushing", "--out", str(out), *PM, *SHORT]) == 130
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "interrupted" and list(m["runs"]) == ["standard"]
+    assert (out / "standard.json").exists() and (out / "standard.npz").exists()
