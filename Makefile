@@ -14,7 +14,7 @@ $(BIN)/upaa: pyproject.toml
 setup: $(BIN)/upaa
 
 run: setup
-	$(BIN)/upaa sim --controller upaa --scenario pushing --summary summary.json
+	$(BIN)/upaa up --controller upaa --scenario pushing --summary summary.json
 
 test: setup
 	$(BIN)/ruff check .

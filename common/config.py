@@ -37,7 +37,7 @@ def choice(default: str, *choices: str) -> Any:
 @dataclass(frozen=True)
 class RobotConfig:
     id: str = "r0"
-    env: str = choice("mujoco", "pointmass")
+    env: str = choice("mujoco", "pointmass", "ur")  # ur: the real UR10e (`upaa run robot-ur`)
     dt_s: float = num(1e-4, 0.02, 0.002)  # 500 Hz (reference/UR10E.md)
     physics_substep_s: float = num(1e-5, 0.001, 0.0005)
     watchdog_ms: float = num(2.0, 1000.0, 20.0)
@@ -137,6 +137,7 @@ class SupervisorConfig:
     estimator_hold_s: float = num(0.0, 600.0, 0.5)  # hold the last p_plus, then decay
     estimator_decay_s: float = num(1e-3, 600.0, 2.0)  # time constant of the decay
     power_margin_w: float = num(0.0, 100.0, 2.0)  # measured F.v may exceed sum p_plus by this
+    power_filter_s: float = num(0.0, 10.0, 0.05)  # low-pass of measured F.v: contact chatter is not power
     valve_tolerance_w: float = num(0.0, 10.0, 1e-6)
     energy_tolerance_j: float = num(0.0, 100.0, 1e-3)
     tcp_speed_max: float = num(0.0, 5.0, 0.5)  # [m/s]

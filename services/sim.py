@@ -64,7 +64,10 @@ def max_ticks(cfg: Config) -> int:
 
 
 def run_inprocess(
-    cfg: Config, progress: Progress | None = None, on_tick: Callable[[int], None] | None = None
+    cfg: Config,
+    progress: Progress | None = None,
+    on_tick: Callable[[int], None] | None = None,
+    record_digests: bool = False,
 ) -> RunResult:
     """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
     supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
@@ -76,7 +79,7 @@ def run_inprocess(
     limits_prev = initial_limits(cores.supervisor)
     p_plus_prev = None
     pending = None
-    digests: list[str] = []
+    digests: list[str] | None = [] if record_digests else None
     cores.supervisor.arm()
     duration_s = nominal_duration_s(cfg.task)
     for k in range(n_max):
@@ -84,7 +87,8 @@ def run_inprocess(
         p_plus = cores.estimator.step(out.telemetry)
         limits = cores.supervisor.step(k, SupervisorInputs(out.telemetry, state, p_plus_prev))
         series.record(out.telemetry, limits_prev, state, cores.robot.reading.box_pos)
-        digests.append(hashlib.sha256(encode(out.telemetry)).hexdigest()[:16])
+        if digests is not None:
+            digests.append(hashlib.sha256(encode(out.telemetry)).hexdigest()[:16])
         enabled = limits.lifecycle == Lifecycle.RUNNING
         state = cores.robot.tick(pending, enabled, limits.veto)
         if on_tick is not None:
@@ -99,7 +103,9 @@ def run_inprocess(
             break
     data = series.data()
     summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
-    return RunResult(summary, data, tuple(digests))
+    summary["vetoed"] = summary["vetoed"] or cores.supervisor.vetoed  # the veto tick ends the run
+    summary["veto_reason"] = cores.supervisor.veto_reason
+    return RunResult(summary, data, tuple(digests or ()))
 
 
 def first_divergence(a: tuple[str, ...], b: tuple[str, ...]) -> int | None:

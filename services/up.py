@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -22,6 +23,7 @@ from common.reference import nominal_duration_s
 from common.series import Series
 from common.summary import summarize
 from common.types import Limits, RobotState, Telemetry
+from common.zenoh_security import Credentials
 from services.sim import RunResult, initial_limits, max_ticks
 from services.supervisor.core import SupervisorCore
 
@@ -134,16 +136,20 @@ class Recorder:
 
     def veto(self) -> Limits | None:
         """The first limits that carried a veto (its seq is the supervisor's own counter)."""
-        vetoed = [k for k, lim in self.limits.items() if lim.veto]
+        vetoed = [k for k, lim in list(self.limits.items()) if lim.veto]  # a snapshot: callbacks insert
         return self.limits[min(vetoed)] if vetoed else None
 
     def end_tick(self, duration_s: float, n_max: int) -> int | None:
         """The tick where the in-process runner would stop: x_d done, a veto, or the timeout."""
-        veto = self.veto()
-        for k in sorted(self.telemetry):
-            tel = self.telemetry[k][0]
-            if tel.tau_s >= duration_s or k >= n_max - 1 or (veto is not None and tel.limits_seq >= veto.seq):
+        veto, previous = self.veto(), None
+        telemetry = self.telemetry.copy()  # a snapshot: the subscriber thread keeps inserting
+        for k in sorted(telemetry):
+            tel = telemetry[k][0]
+            if veto is not None and tel.limits_seq >= veto.seq:
+                return previous  # the last tick the veto had not reached, as in process
+            if tel.tau_s >= duration_s or k >= n_max - 1:
                 return k
+            previous = k
         return None
 
 
@@ -176,14 +182,17 @@ class System:
     """A running system: the router, the four services and a recorder (a context manager).
 
     Leaving the context stops every child by its process group, robot first, even on error.
+    secure: the router checks usrpwd and access control (deploy/config, deploy/secrets), every service
+    is a client of it with its own identity, and the recorder is the observer.
     """
 
-    def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False) -> None:
+    def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
+                 secure: bool = False) -> None:  # fmt: skip
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
             cfg = replace(
                 cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
             )
-        self.cfg, self.mode, self.lowlatency = cfg, mode, lowlatency
+        self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
         self.children: list[Child] = []
         self.session: zenoh.Session | None = None
         self.rec = Recorder(cfg)
@@ -206,17 +215,27 @@ class System:
     def start(self) -> None:
         config = self.workdir / "config.toml"
         config.write_text(dump_toml(self.cfg))
-        port = zenoh_config.free_port()
+        port = self.port or zenoh_config.free_port()
+        if not port_is_free(port):
+            raise UpError(
+                f"port {port} on 127.0.0.1 is in use (another router?); pass --port 0 for a free one"
+            )
         self.endpoint = zenoh_config.endpoint(port)
-        router = spawn("router", ["run", "router", "--port", str(port)], self.workdir)
+        secure = ["--secure"] if self.secure else []
+        router = spawn("router", ["run", "router", "--port", str(port), *secure], self.workdir)
         self.children.append(router)
         wait_for_line(router, "router listening", 30.0)
-        self.session = zenoh.open(zenoh_config.build("client", connect=[self.endpoint]))
+        usrpwd = self.credentials("observer").usrpwd() if self.secure else None
+        self.session = zenoh.open(zenoh_config.build("client", connect=[self.endpoint], usrpwd=usrpwd))
         self._handles = self.rec.attach(self.session)
-        args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config)]
+        args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
         args += ["--lowlatency"] if self.lowlatency else []
         for name in START_ORDER:
             self.children.append(spawn(name, ["run", name, *args], self.workdir))
+
+    def credentials(self, identity: str) -> Credentials | None:
+        """An identity's credentials from deploy/secrets in secure mode (None otherwise)."""
+        return Credentials.from_file(identity) if self.secure else None
 
     def child(self, name: str) -> Child:
         return next(c for c in self.children if c.name == name)
@@ -270,9 +289,23 @@ class System:
         self._tmp.cleanup()
 
 
+def port_is_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:port (a socket in TIME_WAIT does not count, as for the router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def run_distributed(cfg: Config, mode: str = "lockstep", progress=None, lowlatency: bool = False,
-                    timeout_s: float | None = None) -> RunResult:  # fmt: skip
+                    timeout_s: float | None = None, port: int = 0, on_start=None,
+                    secure: bool = False) -> RunResult:  # fmt: skip
     """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot."""
-    with System(cfg, mode, lowlatency) as system:
+    with System(cfg, mode, lowlatency, port, secure) as system:
+        if on_start is not None:
+            on_start(system)
         end = system.wait_for_end(progress, timeout_s)
         return system.result(end)

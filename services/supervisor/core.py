@@ -55,6 +55,9 @@ class SupervisorCore:
         self._p_plus_hold = self.p_plus.copy()
         self._history = np.zeros((HISTORY, M_AXES))
         self._history_seq = np.full(HISTORY, -1)
+        s = cfg.supervisor
+        self._power_a = 1.0 - math.exp(-self.dt / s.power_filter_s) if s.power_filter_s > 0 else 1.0
+        self.measured_power_w = 0.0  # low-passed -F.v: what the robot puts into the world
 
     @property
     def vetoed(self) -> bool:
@@ -177,7 +180,8 @@ class SupervisorCore:
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
-        if -float(force @ speed) > float(np.sum(self.p_plus)) + s.power_margin_w:
+        self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
+        if self.measured_power_w > float(np.sum(self.p_plus)) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
             return "tcp_speed"

@@ -70,7 +70,7 @@ def moving_system(mode="realtime"):
 @pytest.mark.parametrize("env", ["pointmass", "mujoco"])
 def test_lockstep_run_equals_the_inprocess_run(env):
     c = cfg(f'robot.env="{env}"', "task.distance=0.2")
-    local, remote = run_inprocess(c), run_distributed(c, "lockstep")
+    local, remote = run_inprocess(c, record_digests=True), run_distributed(c, "lockstep")
     assert first_divergence(local.digests, remote.digests) is None
     assert remote.summary["ticks"] == local.summary["ticks"]
     for key, value in local.summary.items():
@@ -180,7 +180,7 @@ def garbage_payloads(n_joints: int) -> list[bytes]:
 
 def test_malformed_payloads_change_nothing():
     c = cfg(*POINTMASS, "task.distance=0.2")
-    local = run_inprocess(c)
+    local = run_inprocess(c, record_digests=True)
     with System(c, "lockstep") as system:
         keys = system.keys
         targets = [keys.state, keys.speedj, keys.limits, keys.telemetry, keys.p_plus, keys.kill, keys.reset,
