@@ -378,6 +378,72 @@ def as_dict(msg: Message) -> dict[str, Any]:
     return out
 
 
+def from_dict(d: dict[str, Any]) -> Message:
+    """The inverse of as_dict (for recordings): rebuilt, then validated by the same strict decoder."""
+    spec = _BY_SCHEMA.get(d.get("s"))  # type: ignore[arg-type]
+    if spec is None:
+        raise DecodeError(f"unknown schema {d.get('s')!r}")
+    obj: dict[str, Any] = {"s": spec.schema, "v": d.get("v")}
+    for name, kind in spec.fields:
+        if name not in d:
+            raise DecodeError(f"{spec.schema}: missing field {name!r}")
+        value = d[name]
+        if isinstance(kind, tuple):
+            if type(value) is not list or not all(type(x) in (int, float) for x in value):
+                raise DecodeError(f"{name}: expected a list of numbers")
+            value = np.asarray(value, dtype=_F8).tobytes()
+        elif kind == "life" and type(value) is str:
+            if value not in Lifecycle.__members__:
+                raise DecodeError(f"{name}: unknown lifecycle {value[:MAX_STR]!r}")
+            value = int(Lifecycle[value])
+        obj[name] = value
+    return _build(spec, obj, {"n": None, "m": None})
+
+
+_JSON_SCALAR: dict[str, dict[str, Any]] = {
+    "f": {"type": "number"},
+    "f01": {"type": "number", "minimum": 0, "maximum": 1},
+    "fpos": {"type": "number", "minimum": 0},
+    "seq": {"type": "integer", "minimum": 0},
+    "lseq": {"type": "integer", "minimum": -1},
+    "i32": {"type": "integer"},
+    "u32": {"type": "integer", "minimum": 0},
+    "bool": {"type": "boolean"},
+    "str": {"type": "string", "maxLength": MAX_STR},
+    "life": {"type": "string", "enum": [v.name for v in Lifecycle]},
+    "fmap": {"type": "object", "additionalProperties": {"type": "number"}},
+}
+
+
+def json_schema(cls: type) -> dict[str, Any]:
+    """A JSON Schema (draft 2020-12) of as_dict(msg) for a message class, e.g. for MCAP/Foxglove."""
+    spec = _SPECS[cls]
+    props: dict[str, Any] = {"s": {"const": spec.schema}, "v": {"const": spec.version}}
+    for name, kind in spec.fields:
+        if isinstance(kind, tuple):
+            dim, rng = kind
+            item: dict[str, Any] = {"type": "number"}
+            if rng == "01":
+                item |= {"minimum": 0, "maximum": 1}
+            elif rng == "pos":
+                item["minimum"] = 0
+            prop: dict[str, Any] = {"type": "array", "items": item, "minItems": 1, "maxItems": MAX_DIM}
+            if type(dim) is int:
+                prop |= {"minItems": dim, "maxItems": dim}
+        else:
+            prop = dict(_JSON_SCALAR[kind])
+        props[name] = prop
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"upaa.{spec.schema}",
+        "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "",
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+        "additionalProperties": False,
+    }
+
+
 class RateLimitedLog:
     """Counts rejected messages; logs the first one, then at most one line per interval_s."""
 

@@ -41,6 +41,22 @@ def scenario_sets(args: argparse.Namespace) -> list[str]:
     return sets
 
 
+def add_auth_args(p: argparse.ArgumentParser, who: str) -> None:
+    """Secure mode: log in to the router with user/password (docs/deployment.md)."""
+    p.add_argument("--secure", action="store_true", help="log in to a secure router (implied by --user)")
+    p.add_argument("--user", help=f"Zenoh identity (default: {who})")
+    p.add_argument("--password-file", help="password on line 1 (default deploy/secrets/USER.password)")
+
+
+def credentials_from(args: argparse.Namespace, default_user: str):
+    """Credentials in secure mode, None otherwise; a password is only ever read from a file."""
+    if not (args.secure or args.user or args.password_file):
+        return None
+    from common.zenoh_security import Credentials
+
+    return Credentials.from_file(args.user or default_user, args.password_file)
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from common.plotting import fig3
     from common.series import save_npz
@@ -80,13 +96,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.service == "router":
         from services.router import main as router_main
 
-        return router_main(args.port, lowlatency=args.lowlatency)
+        return router_main(args.port, lowlatency=args.lowlatency, listen=args.listen, secure=args.secure,
+                           users_file=args.users_file, acl_file=args.acl)  # fmt: skip
     from importlib import import_module
 
     from services.node import Node
 
+    if args.service == "robot-ur":  # the robot service on a real UR10e: robot.env = "ur", always
+        from services.robot.service import main_ur
+
+        cfg = load_config(args.config, [*args.sets, 'robot.env="ur"'])
+        return main_ur(cfg, args.connect, args.mode, lowlatency=args.lowlatency)
     cfg = config_from(args)
-    node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency)
+    auth = credentials_from(args, args.service)
+    node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
     return import_module(f"services.{args.service}.service").run(node)
 
 
@@ -98,7 +121,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     cfg = config_from(args, scenario_sets(args))
     progress = ProgressLine(f"up {cfg.controller.kind}/{cfg.scenario.name} ({args.mode})")
     try:
-        result = run_distributed(cfg, args.mode, progress, lowlatency=args.lowlatency)
+        announce = lambda system: print(f"upaa up: router on {system.endpoint}", file=sys.stderr)  # noqa: E731
+        result = run_distributed(cfg, args.mode, progress, lowlatency=args.lowlatency, port=args.port,
+                                 on_start=announce, secure=args.secure)  # fmt: skip
     except UpError as exc:
         progress.done()
         print(f"upaa up: {exc}", file=sys.stderr)
@@ -127,26 +152,44 @@ def status_table(rows) -> str:
 
 def cmd_tool(args: argparse.Namespace) -> int:
     """kill, reset, status, topics, echo and hz against a running system."""
+    import zenoh
+
     from services import tools
 
+    try:
+        return run_tool(tools, args)
+    except zenoh.ZError as exc:
+        reason = str(exc).split("!")[0]
+        print(
+            f"upaa {args.command}: cannot reach a router at {args.router} ({reason}); is it running"
+            + (" and are the credentials right?" if credentials_from(args, "observer") else "?"),
+            file=sys.stderr,
+        )
+        return 1
+
+
+def run_tool(tools, args: argparse.Namespace) -> int:
     ep, rid = args.router, args.robot
+    auth = credentials_from(args, "operator" if args.command in ("kill", "reset") else "observer")
     if args.command == "kill":
-        print(json.dumps(tools.kill(ep, rid, reason=args.reason)._asdict()))
+        print(json.dumps(tools.kill(ep, rid, reason=args.reason, auth=auth)._asdict()))
     elif args.command == "reset":
-        print(json.dumps(tools.reset(ep, rid)._asdict()))
+        print(json.dumps(tools.reset(ep, rid, auth=auth)._asdict()))
     elif args.command == "status":
-        rows = tools.status(ep, rid)
+        rows = tools.status(ep, rid, auth=auth)
         print(status_table(rows))
+        if args.service == "router":  # the router accepted this session (and these credentials)
+            return 0
         if args.service:
             return 0 if any(r.service == args.service and r.alive for r in rows) else 1
     elif args.command == "topics":
-        for row in tools.topics(ep, rid, args.duration):
+        for row in tools.topics(ep, rid, args.duration, auth=auth):
             print(f"{row.key:<48} {row.count:>8} {row.rate_hz:>9.1f} Hz")
     elif args.command == "echo":
-        for line in tools.echo_lines(ep, rid, args.key, count=args.count):
+        for line in tools.echo_lines(ep, rid, args.key, count=args.count, auth=auth):
             print(line, flush=True)
     elif args.command == "hz":
-        r = tools.hz(ep, rid, args.key, args.duration)
+        r = tools.hz(ep, rid, args.key, args.duration, auth=auth)
         ms = [f"{v * 1e3:.3f}" for v in (r.mean_period_s, r.min_period_s, r.max_period_s)]
         periods = f"mean {ms[0]}, min {ms[1]}, max {ms[2]}"
         print(f"{r.key}: {r.rate_hz:.1f} Hz over {r.count} messages (period {periods} ms)")
@@ -183,11 +226,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=cmd_sim)
 
     p = sub.add_parser("run", help="run one process of the system")
-    p.add_argument("service", choices=[*SERVICES, "router"])
+    p.add_argument("service", choices=[*SERVICES, "robot-ur", "router"])
     p.add_argument("--connect", default=DEFAULT_ROUTER, help="router endpoint (tcp/127.0.0.1:PORT)")
     p.add_argument("--port", type=int, default=7447, help="router: the port to listen on (127.0.0.1)")
     p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
+    p.add_argument("--listen", help="router: listen endpoint instead of --port (docker: tcp/router:7447)")
+    p.add_argument("--users-file", help="router: user:password lines (deploy/secrets/users.txt)")
+    p.add_argument("--acl", help="router: access control (deploy/config/zenoh-acl.json5)")
+    add_auth_args(p, "the service name")
     add_config_args(p)
     p.set_defaults(handler=cmd_run)
 
@@ -198,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", choices=["mujoco", "pointmass"], help="robot.env (default from config)")
     p.add_argument("--summary", metavar="FILE.json", help="write the summary JSON here")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
+    p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (0: a free one)")
+    p.add_argument("--secure", action="store_true",
+                   help="usrpwd + access control on the router; every service a client of it")  # fmt: skip
     add_config_args(p)
     p.set_defaults(handler=cmd_up)
 
@@ -208,19 +258,24 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "kill":
             p.add_argument("--reason", default="operator")
         if name == "status":
-            p.add_argument("--service", help="exit 1 unless this service is alive (healthchecks)")
+            p.add_argument("--service", help="exit 1 unless this service (or router) is alive (healthchecks)")
         if name in ("echo", "hz"):
             p.add_argument("key", help="e.g. robot/state or upaa/r0/robot/state")
         if name == "echo":
             p.add_argument("--count", type=int, help="stop after this many messages")
         if name in ("topics", "hz"):
             p.add_argument("--duration", type=float, default=2.0 if name == "topics" else 5.0)
+        add_auth_args(p, "operator" if name in ("kill", "reset") else "observer")
         p.set_defaults(handler=cmd_tool)
 
+    from services.recording import add_parsers as add_recording_parsers
+
+    add_recording_parsers(sub)  # record, replay, plot
+
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
-    p.add_argument("which", nargs="*", default=["core", "sim"], help="core sim")
-    p.add_argument("--out", default="out/bench", help="output folder")
-    p.add_argument("--ticks", type=int, default=20000, help="controller ticks timed by `core`")
+    from services.bench import add_arguments as add_bench_arguments  # light: bench imports lazily
+
+    add_bench_arguments(p)  # which (transport loop lockstep core sim; default all), --out, ...
     add_config_args(p)
     p.set_defaults(handler=cmd_bench)
 

@@ -1,9 +1,16 @@
-"""The robot backends by name: each gives the plant and the kinematics the controller uses."""
+"""The robot backends by name (robot.env): simulated plants, and the robot cores the robot service runs.
+
+- BACKENDS / make_backend: the simulated plants (pointmass, mujoco) with their kinematics;
+- ROBOTS / make_robot: what `upaa run robot` (and `robot-ur`) steps each tick, behind one contract,
+  tick(cmd, enabled, veto) -> RobotState: RtdeCore over a simulated plant, or UrAdapter over ur_rtde.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from common.config import Config
 
@@ -55,7 +62,49 @@ BACKENDS: dict[str, Callable[[Config], Backend]] = {"pointmass": _pointmass, "mu
 
 
 def make_backend(cfg: Config) -> Backend:
+    if cfg.robot.env in ROBOTS and cfg.robot.env not in BACKENDS:
+        raise ValueError(
+            f"robot.env={cfg.robot.env!r} is a real robot with no simulated plant: use `upaa run robot-ur`, "
+            f"or one of {sorted(BACKENDS)} to simulate"
+        )
     try:
         return BACKENDS[cfg.robot.env](cfg)
     except KeyError:
         raise ValueError(f"robot.env must be one of {sorted(BACKENDS)}, got {cfg.robot.env!r}") from None
+
+
+class Robot(NamedTuple):
+    """What the robot service steps: core.reset() and core.tick(cmd, enabled, veto) -> RobotState,
+    core.protective and core.unlock_protective_stop(), core.counters (a dataclass of counts)."""
+
+    core: Any  # services.robot.rtde.RtdeCore or services.robot.ur_adapter.UrAdapter
+    n_joints: int
+    truth: Callable[[], np.ndarray] | None  # the ground-truth box position; None on a real robot
+    simulated: bool  # a stand-in: it may serve RTDE itself (robot.rtde_port) and emulate the CAN F/T
+    close: Callable[[], None]
+
+
+def _simulated(cfg: Config) -> Robot:
+    from services.robot.rtde import RtdeCore
+
+    core = RtdeCore(make_backend(cfg).plant, cfg)
+    return Robot(core, core.n, lambda: core.reading.box_pos, True, lambda: None)
+
+
+def _ur(cfg: Config) -> Robot:
+    """The real UR10e at robot.ur_host; raises UrConnectionError quickly if it is unreachable."""
+    from services.robot.ur_adapter import N_JOINTS, connect
+
+    adapter = connect(cfg)
+    return Robot(adapter, N_JOINTS, None, False, adapter.close)
+
+
+ROBOTS: dict[str, Callable[[Config], Robot]] = {"pointmass": _simulated, "mujoco": _simulated, "ur": _ur}
+
+
+def make_robot(cfg: Config) -> Robot:
+    try:
+        factory = ROBOTS[cfg.robot.env]
+    except KeyError:
+        raise ValueError(f"robot.env must be one of {sorted(ROBOTS)}, got {cfg.robot.env!r}") from None
+    return factory(cfg)

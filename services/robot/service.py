@@ -1,47 +1,76 @@
-"""`upaa run robot`: the RTDE-like stand-in on Zenoh; it owns the 500 Hz clock."""
+"""`upaa run robot` (the stand-in) and `upaa run robot-ur` (a real UR10e) on Zenoh; it owns the 500 Hz clock.
+
+Both have the same Zenoh interface; the robot core behind it is chosen by robot.env (backends.ROBOTS).
+Only the stand-in publishes ground truth, and it can serve RTDE itself on 127.0.0.1:robot.rtde_port.
+"""
 
 from __future__ import annotations
 
-import gc
+import dataclasses
+import errno
+import logging
+import sys
 import time
 
+from common.config import Config
 from common.messages import Stop, Truth, Veto
 from common.types import Lifecycle, Limits, RobotState, SpeedJ
 from services.node import Arrival, DeadlockError, Mailbox, Node, run_service
-from services.realtime import Deadline, LatencyLog, tune_process
-from services.robot.backends import make_backend
-from services.robot.rtde import RtdeCore
+from services.realtime import Deadline, GcPacer, LatencyLog, tune_process
+from services.robot.backends import Robot, make_robot
 
 PEERS = ("controller", "supervisor", "estimator")
 DEADLOCK_S = 10.0  # lockstep: give up when a message is this late (an error, never a veto)
+log = logging.getLogger("upaa.robot")
 
 
 class RobotShell:
     """Publishes state(k); applies the newest speedj from the locked controller, gated by limits."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, robot: Robot | None = None) -> None:
+        """robot: the core to step (default: make_robot(cfg), which connects a real UR)."""
         self.node, self.cfg = node, node.cfg
-        backend = make_backend(self.cfg)
-        self.core = RtdeCore(backend.plant, self.cfg)
+        self.robot = robot if robot is not None else make_robot(self.cfg)
+        node.closers.append(self.robot.close)
+        if not self.robot.simulated and node.mode == "lockstep":
+            raise ValueError("a real robot runs in realtime mode only: it does not wait for lockstep")
+        self.core = self.robot.core
         self.speedj, self.limits, self.stops = Mailbox(), Mailbox(), Mailbox(keep=8)
         k = node.keys
-        node.subscribe(k.speedj, SpeedJ, self.speedj, n=backend.plant.n_joints)
+        node.subscribe(k.speedj, SpeedJ, self.speedj, n=self.robot.n_joints)
         node.subscribe(k.limits, Limits, self.limits, m=3)
         node.subscribe(k.stop, Stop, self.stops)
         node.subscribe(k.veto, Veto, self.stops)
         self.put_state = node.publisher(k.state)
-        self.put_truth = node.publisher(k.truth)
+        self.put_truth = node.publisher(k.truth) if self.robot.truth is not None else None
         self.controller_zid = ""  # locked at arming
         self.foreign = 0  # speedj from any other sender
         self.stops_seen = 0
         self.latency = LatencyLog()
         self.published_t: dict[int, float] = {}
         self.ft_device = self._ft_device()
+        self.rtde_server = self._rtde_server()
+
+    def _rtde_server(self):
+        """The stand-in serves RTDE on 127.0.0.1:robot.rtde_port (0: off); a real UR serves its own."""
+        port = self.cfg.robot.rtde_port
+        if port <= 0 or not self.robot.simulated:
+            return None
+        from services.robot.rtde_server import RtdeServer
+
+        try:
+            server = RtdeServer("127.0.0.1", port)
+        except OSError as exc:
+            taken = " (in use)" if exc.errno == errno.EADDRINUSE else ""
+            raise RuntimeError(f"robot.rtde_port: cannot listen on 127.0.0.1:{port}{taken}: {exc}") from None
+        self.node.closers.append(server.close)
+        log.info("RTDE wire server on 127.0.0.1:%d", server.port)
+        return server
 
     def _ft_device(self):
-        """With ft.source = "can", the F/T sensor answers SYNC on an emulated SLCAN adapter."""
+        """With ft.source = "can", the stand-in's F/T sensor answers SYNC on an emulated SLCAN adapter."""
         ft = self.cfg.ft
-        if ft.source != "can":
+        if ft.source != "can" or not self.robot.simulated:
             return None
         from services.robot.ft_can_sensor import FtCanDevice
 
@@ -59,8 +88,23 @@ class RobotShell:
             self.ft_device.sensor.answering = not (pull_s > 0.0 and state.timestamp >= pull_s)
         self.published_t[state.seq] = time.monotonic()
         self.put_state(state)
-        self.put_truth(Truth(state.seq, self.core.reading.box_pos))
+        if self.put_truth is not None:
+            self.put_truth(Truth(state.seq, self.robot.truth()))
+        if self.rtde_server is not None:
+            self.rtde_server.publish(state)
         self.published_t.pop(state.seq - 64, None)
+
+    def counter_metrics(self) -> dict[str, float]:
+        """The core's counters and the RTDE server's, for the status reply (a few cheap numbers)."""
+        c = self.core.counters
+        names = [f.name for f in dataclasses.fields(c) if f.name != "last_error"]
+        out = {f"robot_{name}": float(getattr(c, name)) for name in names}
+        if self.rtde_server is not None:
+            server, rc = self.rtde_server, self.rtde_server.counters
+            out["rtde_clients"] = float(server.client_count)
+            out["rtde_connections"] = float(rc.connections)
+            out["rtde_garbage_disconnects"] = float(rc.garbage_disconnects)
+        return out
 
     def accept(self, arrival: Arrival | None) -> SpeedJ | None:
         """The command, if it comes from the controller locked at arming."""
@@ -100,6 +144,7 @@ class RobotShell:
         """Advance to k+1 only holding speedj(k) and limits(k); speedj(k-1) acts over [t(k), t(k+1))."""
         state = self.core.reset()
         pending: SpeedJ | None = None
+        self.node.metrics_fn = lambda: {**self.latency.metrics(), **self.counter_metrics()}  # when asked
         while not self.node.stop.is_set():
             k = state.seq
             self.publish(state)
@@ -110,7 +155,6 @@ class RobotShell:
             state = self.core.tick(pending, enabled, veto)
             pending = self.accept(arrival)
             self.node.ticks = state.seq
-            self.node.metrics = self.latency.metrics()
 
     def _wait_speedj(self, k: int, state: RobotState) -> Arrival:
         """speedj(k); state(0) is re-sent until answered, since peers may still be subscribing."""
@@ -131,8 +175,9 @@ class RobotShell:
         pending: SpeedJ | None = None
         taken = self.speedj.count
         clock = Deadline(self.cfg.robot.dt_s)
-        gc.collect()
-        gc.freeze()
+        pacer = GcPacer()  # freezes the start-up heap; collects only here, before state(k+1)
+        self.node.metrics_fn = lambda: {**self.latency.metrics(), **clock.metrics(), **pacer.metrics(),
+                                        **self.counter_metrics()}  # fmt: skip
         self.publish(state)
         while not self.node.stop.is_set():
             self.node.deadline_misses += clock.wait()
@@ -141,19 +186,24 @@ class RobotShell:
             if self.speedj.get(k) is None:
                 self.latency.miss()  # speedj(k) not received before tick k+1
             self.record_latency(k)
+            pacer.tick()
             enabled, veto = self.gate(self.limits.newest(), now)
             state = self.core.tick(pending, enabled, veto)
             self.publish(state)
             fresh, taken = self.speedj.count > taken, self.speedj.count
             pending = self.accept(self.speedj.newest()) if fresh else None
             self.node.ticks = state.seq
-            if state.seq % 250 == 0:
-                self.node.metrics = {**self.latency.metrics(), **clock.metrics(), "ticks": float(state.seq)}
+            self.node.metrics["ticks"] = float(state.seq)  # the rest is computed when status is asked
+        pacer.close()
 
 
-def run(node: Node) -> int:
-    shell = RobotShell(node)
-    tune_process(node.cfg)
+def run(node: Node, robot: Robot | None = None) -> int:
+    try:
+        shell = RobotShell(node, robot)
+    except BaseException:
+        node.close()  # closes the robot too (a closer), and the RTDE server if it started
+        raise
+    tune_process(node.cfg, "robot", node.mode == "realtime")
 
     def body() -> None:
         node.announce()
@@ -161,3 +211,29 @@ def run(node: Node) -> int:
         shell.run_lockstep() if node.mode == "lockstep" else shell.run_realtime()
 
     return run_service(node, body)
+
+
+def main_ur(cfg: Config, endpoint: str, mode: str = "realtime", lowlatency: bool = False) -> int:
+    """`upaa run robot-ur`: connect the UR first (a one-line error, quickly, if it is unreachable), then
+    join the system as the robot service. 1: the UR is unreachable or was lost; 2: a bad setting."""
+    from services.robot.ur_adapter import UrConnectionError
+
+    def fail(code: int, text: str) -> int:
+        print(f"upaa run robot-ur: {text}", file=sys.stderr)
+        return code
+
+    if mode != "realtime":
+        return fail(2, "a real robot runs in realtime mode only (--mode realtime)")
+    try:
+        robot = make_robot(cfg)
+    except UrConnectionError as exc:
+        return fail(1, str(exc))
+    try:
+        node = Node("robot", cfg, endpoint, mode, lowlatency=lowlatency)
+    except BaseException:
+        robot.close()
+        raise
+    try:
+        return run(node, robot)
+    except UrConnectionError as exc:  # lost mid-run: ur_rtde's watchdog stops the arm
+        return fail(1, str(exc))

@@ -1,0 +1,207 @@
+"""The robot service's shell over a pluggable core: a real-UR core on fake ur_rtde interfaces, and the
+stand-in with its RTDE wire server; a fake node stands in for Zenoh."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from common import zenoh_config
+from common.config import load_config
+from common.keys import Keys
+from common.messages import Truth
+from common.types import Lifecycle, Limits, RobotState, SpeedJ
+from services.node import Arrival
+from services.robot import backends
+from services.robot.backends import Robot, make_robot
+from services.robot.service import RobotShell
+from services.robot.ur_adapter import N_JOINTS, UrAdapter
+from tests.unit.test_ur_adapter import QD, FakeControl, FakeReceive
+
+CONTROLLER = "controller-zid"
+
+
+class FakeNode:
+    """What RobotShell uses of services.node.Node, with every publication kept per key."""
+
+    def __init__(self, cfg, mode: str = "realtime") -> None:
+        self.cfg, self.mode, self.keys = cfg, mode, Keys(cfg.robot.id)
+        self.lifecycle = Lifecycle.READY
+        self.stop = threading.Event()
+        self.closers: list = []
+        self.ticks, self.deadline_misses, self.extra_rejected = 0, 0, 0
+        self.metrics: dict[str, float] = {}
+        self.subscribed: dict[str, tuple[type, dict]] = {}
+        self.published: dict[str, list[Any]] = {}
+
+    def subscribe(self, key, cls, box, seq_of=None, **dims) -> None:
+        self.subscribed[key] = (cls, dims)
+
+    def publisher(self, key):
+        out = self.published.setdefault(key, [])
+        return out.append
+
+    def close(self) -> None:
+        for closer in reversed(self.closers):
+            closer()
+
+
+def ur_robot(cfg) -> tuple[Robot, FakeControl, FakeReceive]:
+    control, receive = FakeControl(), FakeReceive()
+    adapter = UrAdapter(control, receive, cfg)
+    # ur_rtde's receive thread lands a new packet every 2 ms; here one per kick of the watchdog
+    kick = control.kickWatchdog
+
+    def kick_and_advance():
+        receive.advance()
+        return kick()
+
+    control.kickWatchdog = kick_and_advance
+    return Robot(adapter, N_JOINTS, None, False, adapter.close), control, receive
+
+
+def limits(seq: int, lifecycle: Lifecycle) -> Arrival:
+    return Arrival(Limits(seq, np.full(3, 10.0), 1.0, 1.0, 5.0, lifecycle), time.monotonic(), "sup")
+
+
+def speedj(seq: int) -> Arrival:
+    return Arrival(SpeedJ(seq, np.array(QD), 20.0, 0.0), time.monotonic(), CONTROLLER)
+
+
+def drive(shell: RobotShell, lifecycle: Lifecycle, seconds: float) -> None:
+    """Feed fresh limits and a speedj every 4 ms for `seconds`, as the supervisor and controller would."""
+    t_end, k = time.monotonic() + seconds, 0
+    while time.monotonic() < t_end:
+        shell.limits.put(k, limits(k, lifecycle))
+        shell.speedj.put(k, speedj(k))
+        k += 1
+        time.sleep(0.004)
+
+
+@pytest.fixture
+def ur_shell():
+    cfg = load_config(overrides=['robot.env="ur"'])
+    robot, control, receive = ur_robot(cfg)
+    node = FakeNode(cfg)
+    shell = RobotShell(node, robot)
+    thread = threading.Thread(target=shell.run_realtime, daemon=True)
+    thread.start()
+    try:
+        yield shell, node, control, receive
+    finally:
+        node.stop.set()
+        thread.join(5.0)
+        node.close()
+    assert not thread.is_alive()
+
+
+def test_ur_shell_publishes_state_and_never_moves_before_armed(ur_shell) -> None:
+    shell, node, control, receive = ur_shell
+    keys = node.keys
+    assert set(node.subscribed) == {keys.speedj, keys.limits, keys.stop, keys.veto}
+    assert node.subscribed[keys.speedj][1] == {"n": 6}
+    drive(shell, Lifecycle.READY, 0.15)  # peers ready, not armed: speedj arrive and must be ignored
+    states = list(node.published[keys.state])
+    assert len(states) > 20 and all(isinstance(s, RobotState) for s in states)
+    assert [s.seq for s in states] == list(range(len(states)))
+    assert states[-1].actual_TCP_force.tolist() == receive.force
+    assert control.named("speedJ") == [], "speedJ before the supervisor armed the robot"
+    assert keys.truth not in node.published, "a real robot has no ground truth"
+    drive(shell, Lifecycle.ARMED, 0.1)  # armed, not running: still no motion
+    assert control.named("speedJ") == []
+    drive(shell, Lifecycle.RUNNING, 0.1)
+    moved = control.named("speedJ")
+    assert moved and all(c == ("speedJ", QD, 20.0, 0.0) for c in moved)
+    assert shell.controller_zid == CONTROLLER
+    m = shell.counter_metrics()  # what the status reply carries (refreshed every 250 ticks)
+    assert m["robot_accepted"] == len(moved) and m["robot_ignored"] > 0 and "rtde_clients" not in m
+
+
+def test_ur_shell_obeys_a_veto_with_a_protective_stop(ur_shell) -> None:
+    shell, node, control, receive = ur_shell
+    drive(shell, Lifecycle.RUNNING, 0.1)
+    assert control.named("speedJ")
+    shell.stops.put(0, Arrival(object(), time.monotonic(), "sup"))
+    time.sleep(0.02)
+    control.calls.clear()
+    drive(shell, Lifecycle.RUNNING, 0.1)  # commands keep coming: the stop is latched
+    assert control.named("speedJ") == []
+    assert node.published[node.keys.state][-1].safety_mode == 3  # PROTECTIVE_STOP
+
+
+def test_ur_shell_refuses_lockstep() -> None:
+    cfg = load_config(overrides=['robot.env="ur"'])
+    robot, _, _ = ur_robot(cfg)
+    with pytest.raises(ValueError, match="realtime"):
+        RobotShell(FakeNode(cfg, mode="lockstep"), robot)
+
+
+def test_the_registry_picks_the_core_by_robot_env(monkeypatch) -> None:
+    assert set(backends.ROBOTS) == {"pointmass", "mujoco", "ur"}
+    sim = make_robot(load_config(overrides=['robot.env="pointmass"']))
+    assert sim.simulated and sim.n_joints == 3 and sim.truth is not None
+    calls = []
+    monkeypatch.setattr("services.robot.ur_adapter.connect", lambda cfg: calls.append(cfg) or _Adapter())
+    ur = make_robot(load_config(overrides=['robot.env="ur"', 'robot.ur_host="10.0.0.2"']))
+    assert not ur.simulated and ur.truth is None and ur.n_joints == 6
+    assert calls[0].robot.ur_host == "10.0.0.2"
+    with pytest.raises(ValueError, match="no simulated plant"):
+        backends.make_backend(load_config(overrides=['robot.env="ur"']))
+
+
+class _Adapter:
+    def close(self) -> None:
+        pass
+
+
+def test_stand_in_publishes_truth_and_serves_rtde_with_counts_in_status() -> None:
+    port = zenoh_config.free_port()
+    cfg = load_config(overrides=['robot.env="pointmass"', f"robot.rtde_port={port}"])
+    node = FakeNode(cfg, mode="lockstep")
+    shell = RobotShell(node, make_robot(cfg))
+    try:
+        assert shell.rtde_server is not None and shell.rtde_server.port == port
+        state = shell.core.reset()
+        shell.publish(state)
+        assert isinstance(node.published[node.keys.truth][0], Truth)
+        assert shell.rtde_server._latest is state
+        import socket
+
+        with socket.create_connection(("127.0.0.1", port), timeout=2.0) as s:
+            s.sendall(b"\x00\x03Z")  # an unknown packet type: disconnected and counted
+            assert s.recv(10) == b""
+        m = shell.counter_metrics()
+        assert m["rtde_garbage_disconnects"] == 1.0 and m["rtde_connections"] == 1.0
+    finally:
+        node.close()
+    with pytest.raises(ConnectionRefusedError):
+        __import__("socket").create_connection(("127.0.0.1", port), timeout=1.0).close()
+
+
+def test_rtde_port_in_use_is_a_clear_error() -> None:
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        cfg = load_config(overrides=['robot.env="pointmass"', f"robot.rtde_port={port}"])
+        with pytest.raises(RuntimeError, match=f"cannot listen on 127.0.0.1:{port} \\(in use\\)"):
+            RobotShell(FakeNode(cfg, mode="lockstep"), make_robot(cfg))
+
+
+def test_run_robot_ur_unreachable_fails_fast_with_one_line() -> None:
+    t0 = time.monotonic()
+    p = subprocess.run(
+        [sys.executable, "-m", "services.cli", "run", "robot-ur", "--set", 'robot.ur_host="127.0.0.1"',
+         "--connect", "tcp/127.0.0.1:9"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert time.monotonic() - t0 < 20.0
+    assert p.returncode == 1, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("upaa run robot-ur: ") and "127.0.0.1" in lines[0]
