@@ -51,6 +51,6 @@ def adapt(
         raise ValueError(f"adaptation law must be one of {ADAPTATION_LAWS}, got {law!r}")
     kp_dot = learn * g.beta_p * np.abs(eps) - g.gamma_p  # (6a) / (23a)
     w_ff_dot = learn * g.beta_f * eps - g.gamma_f * w_ff  # (6b) / (23b)
-    kp_next = np.clip(kp + dt * kp_dot, g.kp0, g.kp_max)
-    w_ff_next = np.clip(w_ff + dt * w_ff_dot, -g.w_ff_max_n, g.w_ff_max_n)
+    kp_next = np.minimum(np.maximum(kp + dt * kp_dot, g.kp0), g.kp_max)  # np.clip without its wrappers
+    w_ff_next = np.minimum(np.maximum(w_ff + dt * w_ff_dot, -g.w_ff_max_n), g.w_ff_max_n)
     return Adapted(kp_next, w_ff_next)

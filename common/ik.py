@@ -12,6 +12,16 @@ from common.kinematics import KinState
 
 _DEFAULT = ControllerConfig()  # deploy/config/upaa.toml [controller] ik_* defaults
 
+try:  # the LAPACK gufunc behind np.linalg.solve, without its Python checks (~5 us a tick); same bits
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        x = _umath_linalg.solve1(a, b, signature="dd->d")  # np.errstate alone would cost more than this
+        # anything but a finite answer takes np.linalg.solve's own path (it raises on a singular matrix)
+        return x if np.isfinite(x).all() else np.linalg.solve(a, b)
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _solve = np.linalg.solve
+
 
 class Kinematics(Protocol):
     n: int
@@ -49,9 +59,9 @@ def solve(
     twist = np.concatenate((np.asarray(v_des, dtype=float) + pos_gain * pos_err, rot_gain * rot_err))
     J = st.J
     A = J @ J.T
-    A[np.diag_indices(6)] += damping * damping
-    qd = J.T @ np.linalg.solve(A, twist)
-    ratio = float(np.max(np.abs(qd) / kin.qd_max))
+    A.flat[::7] += damping * damping  # the diagonal of the 6x6
+    qd = J.T @ _solve(A, twist)
+    ratio = float((np.abs(qd) / kin.qd_max).max())
     scale = 1.0 / ratio if ratio > 1.0 else 1.0
     return IkResult(qd * scale, pos_err, rot_err, scale)
 

@@ -48,9 +48,9 @@ def tick_flows(
     The braking axes (p_i < 0, Gamma* = 1 there) give energy back; phi gates it like the stored
     dissipation, so the tank can never be pushed past T+ (ERRATA.md, "The tank").
     """
-    applied = xdot * gamma_star * w_bar
-    drawn = float(np.sum(applied, where=applied > 0.0))
-    braking = -float(np.sum(applied, where=applied < 0.0))
+    applied = (xdot * gamma_star * w_bar).tolist()  # summed in index order, as np.sum(where=...) does
+    drawn = float(sum(a for a in applied if a > 0.0))
+    braking = -float(sum(a for a in applied if a < 0.0))
     return TankFlows(drawn_j=dt * drawn, offered_j=dt * phi * (eta * d_w + braking))
 
 

@@ -24,7 +24,8 @@ def applied_gain(gamma: np.ndarray, p: np.ndarray, alpha: float, room_j: float, 
     """
     inject = p > 0.0
     gamma_star = np.where(inject, alpha * gamma, gamma)
-    draw_j = dt * float(np.sum(gamma_star * p, where=inject))
+    # the sum over the injecting axes, in index order as np.sum(where=inject) adds (a 3-vector)
+    draw_j = dt * float(sum(v for v, i in zip((gamma_star * p).tolist(), inject.tolist(), strict=True) if i))
     if draw_j > room_j:
         scale = max(room_j, 0.0) / draw_j
         gamma_star = np.where(inject, gamma_star * scale, gamma_star)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
 from collections.abc import Iterator, Sequence
@@ -12,21 +13,39 @@ from typing import Any
 import zenoh
 
 MODES = ("peer", "client", "router")
-_ENDPOINT = re.compile(r"tcp/127\.0\.0\.1:(\d{1,5})")
+_ENDPOINT = re.compile(r"tcp/(127\.0\.0\.1|[a-z][a-z0-9-]{0,62}):(\d{1,5})")
+# Docker compose only: container host names (DNS labels, never addresses) an endpoint may name besides
+# 127.0.0.1, comma-separated. Unset, the default, allows loopback only. See docs/deployment.md.
+DOCKER_HOSTS_ENV = "UPAA_ZENOH_DOCKER_HOSTS"
 
 
 class ZenohConfigError(ValueError):
     """An endpoint or option that this project does not allow."""
 
 
+def docker_hosts(environ: dict[str, str] | None = None) -> frozenset[str]:
+    """The container host names allowed by UPAA_ZENOH_DOCKER_HOSTS (empty when unset: loopback only)."""
+    raw = (os.environ if environ is None else environ).get(DOCKER_HOSTS_ENV, "")
+    names = frozenset(n.strip() for n in raw.split(",") if n.strip())
+    bad = sorted(n for n in names if n == "localhost" or not _ENDPOINT.fullmatch(f"tcp/{n}:1"))
+    if bad or "127.0.0.1" in names:
+        raise ZenohConfigError(f"{DOCKER_HOSTS_ENV} takes container host names (DNS labels), got {raw!r}")
+    return names
+
+
 def check_endpoint(endpoint: str, *, listen: bool = False) -> str:
-    """Accept only tcp/127.0.0.1:PORT (PORT 0, an ephemeral port, only for listening)."""
+    """Accept only tcp/127.0.0.1:PORT (PORT 0, an ephemeral port, only for listening).
+
+    Under docker compose, tcp/NAME:PORT is accepted too for a NAME listed in UPAA_ZENOH_DOCKER_HOSTS.
+    """
     match = _ENDPOINT.fullmatch(endpoint) if isinstance(endpoint, str) else None
-    port = int(match.group(1)) if match else -1
+    host_ok = bool(match) and (match.group(1) == "127.0.0.1" or match.group(1) in docker_hosts())
+    port = int(match.group(2)) if match and host_ok else -1
     if not (1 if not listen else 0) <= port <= 65535:
         raise ZenohConfigError(
             f"endpoint {endpoint!r} rejected: only tcp/127.0.0.1:PORT is allowed"
             + ("" if listen else " (PORT 1-65535)")
+            + (f" (a container name only if listed in {DOCKER_HOSTS_ENV})" if match and not host_ok else "")
         )
     return endpoint
 
@@ -42,8 +61,14 @@ def config_dict(
     *,
     lowlatency: bool = False,
     lease_ms: int | None = None,
+    usrpwd: dict[str, str] | None = None,
+    access_control: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The JSON tree behind build(). A peer given no listen endpoint listens on 127.0.0.1:0."""
+    """The JSON tree behind build(). A peer given no listen endpoint listens on 127.0.0.1:0.
+
+    usrpwd is transport.auth.usrpwd ({user, password} to log in, {dictionary_file} on a router);
+    access_control is the router's ACL section (see common/zenoh_security.py).
+    """
     if mode not in MODES:
         raise ZenohConfigError(f"mode must be one of {MODES}, got {mode!r}")
     if listen is None:
@@ -77,8 +102,14 @@ def config_dict(
         if not 100 <= int(lease_ms) <= 3_600_000:
             raise ZenohConfigError(f"lease_ms must be in [100, 3600000], got {lease_ms}")
         transport["link"] = {"tx": {"lease": int(lease_ms)}}
+    if usrpwd:
+        transport["auth"] = {"usrpwd": dict(usrpwd)}
     if transport:
         tree["transport"] = transport
+    if access_control is not None:
+        if mode != "router":
+            raise ZenohConfigError("access control belongs on the router (peers' direct links bypass it)")
+        tree["access_control"] = access_control
     return tree
 
 
@@ -89,9 +120,12 @@ def build(
     *,
     lowlatency: bool = False,
     lease_ms: int | None = None,
+    usrpwd: dict[str, str] | None = None,
+    access_control: dict[str, Any] | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config for this project; see config_dict()."""
-    tree = config_dict(mode, listen, connect, lowlatency=lowlatency, lease_ms=lease_ms)
+    tree = config_dict(mode, listen, connect, lowlatency=lowlatency, lease_ms=lease_ms, usrpwd=usrpwd,
+                       access_control=access_control)  # fmt: skip
     return zenoh.Config.from_json5(json.dumps(tree))
 
 

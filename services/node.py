@@ -17,6 +17,7 @@ from common import messages, zenoh_config
 from common.config import Config
 from common.keys import Keys
 from common.types import Lifecycle
+from common.zenoh_security import Credentials
 
 log = logging.getLogger("upaa")
 MODES = ("realtime", "lockstep")
@@ -85,13 +86,18 @@ class Node:
     A bad payload is dropped, counted and logged at a limited rate; it never raises here.
     """
 
-    def __init__(self, service: str, cfg: Config, endpoint: str, mode: str, lowlatency: bool = False) -> None:
+    def __init__(self, service: str, cfg: Config, endpoint: str, mode: str, lowlatency: bool = False,
+                 auth: Credentials | None = None) -> None:  # fmt: skip
+        """auth given: secure mode, a client of the router (no listening socket, so no direct links the
+        router's access control would not see); otherwise a peer that listens on 127.0.0.1:0."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.service, self.cfg, self.mode = service, cfg, mode
         self.keys = Keys(cfg.robot.id)
         self.config_hash = cfg.hash()
-        self.session = zenoh.open(zenoh_config.build("peer", connect=[endpoint], lowlatency=lowlatency))
+        zmode, usrpwd = ("client", auth.usrpwd()) if auth else ("peer", None)
+        cfg_z = zenoh_config.build(zmode, connect=[endpoint], lowlatency=lowlatency, usrpwd=usrpwd)
+        self.session = zenoh.open(cfg_z)
         self.zid = str(self.session.zid())
         self.stop = threading.Event()
         self.lifecycle = Lifecycle.INIT
@@ -99,6 +105,7 @@ class Node:
         self.deadline_misses = 0
         self.last_error = ""
         self.metrics: dict[str, float] = {}
+        self.metrics_fn: Callable[[], dict[str, float]] | None = None  # computed when status is asked
         self.bad: dict[str, messages.RateLimitedLog] = {}
         self._handles: list[Any] = []
         self.closers: list[Callable[[], None]] = []  # e.g. CAN buses, closed before the session
@@ -123,8 +130,12 @@ class Node:
         return put
 
     def subscribe(self, key: str, cls: type, box: Mailbox, seq_of: Callable[[Any], int] | None = None,
-                  **dims: int) -> None:  # fmt: skip
-        """Decode every sample on key as cls into box (by seq); reject the rest with a count."""
+                  on_arrival: Callable[[Arrival], None] | None = None, **dims: int) -> None:  # fmt: skip
+        """Decode every sample on key as cls into box (by seq); reject the rest with a count.
+
+        on_arrival, if given, then runs in Zenoh's callback thread: the realtime hot path uses it
+        to answer without a hand-off to another thread.
+        """
         bad = self.bad.setdefault(key, messages.RateLimitedLog(f"{self.service} {key}", log))
         seq_of = seq_of or (lambda msg: msg.seq)
 
@@ -134,7 +145,10 @@ class Node:
             if msg is None:
                 return
             att = sample.attachment
-            box.put(seq_of(msg), Arrival(msg, t, att.to_bytes().decode(errors="replace") if att else ""))
+            arrival = Arrival(msg, t, att.to_bytes().decode(errors="replace") if att else "")
+            box.put(seq_of(msg), arrival)
+            if on_arrival is not None:
+                on_arrival(arrival)
 
         self._handles.append(self.session.declare_subscriber(key, on_sample))
 
@@ -144,13 +158,15 @@ class Node:
         self._handles.append(self.session.declare_queryable(self.keys.status(self.service), self._on_status))
 
     def _on_status(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, messages.encode(self.status()), encoding=self._encoding)
+        # reply on our own key: on the query's key (upaa/r0/*/status) it would hide who answered
+        query.reply(self.keys.status(self.service), messages.encode(self.status()), encoding=self._encoding)
 
     def status(self) -> messages.Status:
         return messages.Status(
             service=self.service, lifecycle=self.lifecycle, ticks=self.ticks, rejected=self.rejected,
             deadline_misses=self.deadline_misses, last_error=self.last_error[: messages.MAX_STR],
-            config_hash=self.config_hash, zid=self.zid, metrics=dict(self.metrics),
+            config_hash=self.config_hash, zid=self.zid,
+            metrics={**self.metrics, **(self.metrics_fn() if self.metrics_fn else {})},
         )  # fmt: skip
 
     @property
@@ -202,8 +218,14 @@ class Node:
 
     # -- lifetime -----------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
+        signalled = []
+
         def on_signal(signum: int, frame: Any) -> None:
-            self.stop.set()
+            # Event.set takes a lock: a second signal arriving inside the first handler's set()
+            # would deadlock on it, so only the first signal touches the Event.
+            if not signalled:
+                signalled.append(signum)
+                self.stop.set()
 
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)

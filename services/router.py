@@ -7,17 +7,36 @@ import signal
 import sys
 import threading
 
-from common import zenoh_config
+from common import zenoh_config, zenoh_security
+from common.config import Config
+from services.realtime import tune_process
 
 
-def main(port: int, *, lowlatency: bool = False, lease_ms: int | None = None) -> int:
-    """Run the router; print one ready line; return 0 after a signal."""
-    ep = zenoh_config.endpoint(port)
-    cfg = zenoh_config.build("router", [ep], lowlatency=lowlatency, lease_ms=lease_ms)
+def main(
+    port: int,
+    *,
+    lowlatency: bool = False,
+    lease_ms: int | None = None,
+    listen: str | None = None,
+    secure: bool = False,
+    users_file: str | None = None,
+    acl_file: str | None = None,
+) -> int:
+    """Run the router; print one ready line; return 0 after a signal.
+
+    listen overrides tcp/127.0.0.1:port (docker compose: tcp/router:7447). secure turns on usrpwd
+    with the users file and the access control file (defaults in common/zenoh_security.py).
+    """
+    ep = zenoh_config.check_endpoint(listen) if listen else zenoh_config.endpoint(port)
+    security = zenoh_security.router_security(users_file, acl_file) if secure else {}
+    cfg = zenoh_config.build("router", [ep], lowlatency=lowlatency, lease_ms=lease_ms, **security)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         with zenoh_config.session(cfg):
+            if secure:  # every sample now passes through here: the hot path's priority (where permitted)
+                tune_process(Config(), "router")
+                print(f"router: usrpwd from {security['usrpwd']['dictionary_file']}, access control on")
             print(f"router listening on {ep}", flush=True)
             while not stop.wait(0.5):
                 pass

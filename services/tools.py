@@ -13,6 +13,7 @@ import zenoh
 from common import messages, zenoh_config
 from common.keys import SERVICES, Keys
 from common.messages import DecodeError, Kill, Reset, Status
+from common.zenoh_security import Credentials
 
 
 class TopicRow(NamedTuple):
@@ -42,8 +43,9 @@ class Sent(NamedTuple):
     matched: bool  # a subscriber was known when we put
 
 
-def _client(endpoint: str) -> zenoh.Config:
-    return zenoh_config.build("client", connect=[endpoint])
+def _client(endpoint: str, auth: Credentials | None = None) -> zenoh.Config:
+    """A client session's config; with auth, it logs in to a secure router (usrpwd)."""
+    return zenoh_config.build("client", connect=[endpoint], usrpwd=auth.usrpwd() if auth else None)
 
 
 def resolve(robot_id: str, key: str) -> str:
@@ -57,10 +59,12 @@ def _collect(session: zenoh.Session, key: str) -> tuple[zenoh.Subscriber, queue.
     return sub, q
 
 
-def topics(endpoint: str, robot_id: str, duration_s: float = 2.0) -> list[TopicRow]:
+def topics(
+    endpoint: str, robot_id: str, duration_s: float = 2.0, auth: Credentials | None = None
+) -> list[TopicRow]:
     """Every key seen under upaa/<robot_id>/** during duration_s, with count and rate."""
     counts: dict[str, int] = {}
-    with zenoh_config.session(_client(endpoint)) as s:
+    with zenoh_config.session(_client(endpoint, auth)) as s:
         s.declare_subscriber(
             Keys(robot_id).all,
             lambda x: counts.__setitem__(str(x.key_expr), counts.get(str(x.key_expr), 0) + 1),
@@ -71,12 +75,17 @@ def topics(endpoint: str, robot_id: str, duration_s: float = 2.0) -> list[TopicR
 
 
 def echo(
-    endpoint: str, robot_id: str, key: str, count: int | None = None, timeout_s: float | None = None
+    endpoint: str,
+    robot_id: str,
+    key: str,
+    count: int | None = None,
+    timeout_s: float | None = None,
+    auth: Credentials | None = None,
 ) -> Iterator[dict[str, Any]]:
     """Decoded messages on key as JSON-able dicts ({"key", "s", "v", fields} or {"key", "error"})."""
     full, n = resolve(robot_id, key), 0
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    with zenoh_config.session(_client(endpoint)) as s:
+    with zenoh_config.session(_client(endpoint, auth)) as s:
         _, q = _collect(s, full)
         while count is None or n < count:
             wait = None if deadline is None else deadline - time.monotonic()
@@ -100,10 +109,12 @@ def echo_lines(*args: Any, **kwargs: Any) -> Iterator[str]:
         yield json.dumps(d)
 
 
-def hz(endpoint: str, robot_id: str, key: str, duration_s: float = 5.0) -> HzResult:
+def hz(
+    endpoint: str, robot_id: str, key: str, duration_s: float = 5.0, auth: Credentials | None = None
+) -> HzResult:
     """The arrival rate on key over duration_s (periods from local receive times)."""
     full = resolve(robot_id, key)
-    with zenoh_config.session(_client(endpoint)) as s:
+    with zenoh_config.session(_client(endpoint, auth)) as s:
         _, q = _collect(s, full)
         time.sleep(duration_s)
         stamps = [t for t, _ in list(q.queue)]
@@ -115,10 +126,12 @@ def hz(endpoint: str, robot_id: str, key: str, duration_s: float = 5.0) -> HzRes
     return HzResult(full, len(stamps), rate, mean, min(periods), max(periods))
 
 
-def status(endpoint: str, robot_id: str, timeout_s: float = 1.0) -> list[StatusRow]:
+def status(
+    endpoint: str, robot_id: str, timeout_s: float = 1.0, auth: Credentials | None = None
+) -> list[StatusRow]:
     """Liveliness of each service and its answer on upaa/<id>/<service>/status."""
     keys = Keys(robot_id)
-    with zenoh_config.session(_client(endpoint)) as s:
+    with zenoh_config.session(_client(endpoint, auth)) as s:
         alive = {
             keys.service_of_alive(str(r.ok.key_expr))
             for r in s.liveliness().get(keys.all_alive, timeout=timeout_s)
@@ -150,8 +163,10 @@ def _service_order(name: str) -> tuple[int, str]:
     return (SERVICES.index(name) if name in SERVICES else len(SERVICES), name)
 
 
-def _put(endpoint: str, key: str, make: Callable[[], messages.Message], wait_s: float) -> Sent:
-    with zenoh_config.session(_client(endpoint)) as s:
+def _put(endpoint: str, key: str, make: Callable[[], messages.Message], wait_s: float,
+         auth: Credentials | None = None) -> Sent:  # fmt: skip
+    """A denied put (secure mode, a wrong identity) fails silently: Sent.matched is then False."""
+    with zenoh_config.session(_client(endpoint, auth)) as s:
         pub = s.declare_publisher(
             key,
             encoding=zenoh.Encoding(messages.ENCODING),
@@ -170,12 +185,18 @@ def _put(endpoint: str, key: str, make: Callable[[], messages.Message], wait_s: 
 
 
 def kill(
-    endpoint: str, robot_id: str, reason: str = "operator", source: str = "cli", wait_s: float = 1.0
+    endpoint: str,
+    robot_id: str,
+    reason: str = "operator",
+    source: str = "cli",
+    wait_s: float = 1.0,
+    auth: Credentials | None = None,
 ) -> Sent:
     """Put a Kill (stamped with this process's time.monotonic()) on upaa/<id>/supervisor/kill."""
-    return _put(endpoint, Keys(robot_id).kill, lambda: Kill(time.monotonic(), source, reason), wait_s)
+    return _put(endpoint, Keys(robot_id).kill, lambda: Kill(time.monotonic(), source, reason), wait_s, auth)
 
 
-def reset(endpoint: str, robot_id: str, source: str = "cli", wait_s: float = 1.0) -> Sent:
+def reset(endpoint: str, robot_id: str, source: str = "cli", wait_s: float = 1.0,
+          auth: Credentials | None = None) -> Sent:  # fmt: skip
     """Put a Reset on upaa/<id>/supervisor/reset."""
-    return _put(endpoint, Keys(robot_id).reset, lambda: Reset(time.monotonic(), source), wait_s)
+    return _put(endpoint, Keys(robot_id).reset, lambda: Reset(time.monotonic(), source), wait_s, auth)

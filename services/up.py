@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import signal
@@ -27,6 +28,7 @@ from common.zenoh_security import Credentials
 from services.sim import RunResult, initial_limits, max_ticks
 from services.supervisor.core import SupervisorCore
 
+PR_SET_PDEATHSIG = 1  # prctl(2): a signal when the parent thread exits
 START_ORDER = ("supervisor", "estimator", "controller", "robot")
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor")  # the robot stops first
 
@@ -66,13 +68,27 @@ class Child:
             return ""
 
 
+def _own_group_dies_with_parent() -> None:
+    """In the child: its own process group, and SIGTERM when the parent goes (even by SIGKILL)."""
+    os.setsid()
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() == 1:  # the parent died before prctl took effect
+        os._exit(1)
+
+
 def spawn(name: str, args: list[str], workdir: Path) -> Child:
     log_path = workdir / f"{name}.log"
     log = open(log_path, "w")  # noqa: SIM115 - owned by the child for its lifetime
     env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}  # merged into the file
     cmd = [sys.executable, "-m", "services.cli", *args]
     proc = subprocess.Popen(
-        cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True, env=env
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=env,
+        preexec_fn=_own_group_dies_with_parent,
     )
     return Child(name, proc, log_path)
 
@@ -244,6 +260,13 @@ class System:
         for reply in self.session.get(self.keys.status(service), timeout=timeout_s):
             if reply.ok is not None:
                 return messages.decode(messages.Status, reply.ok.payload)
+        if self.secure:  # seen after a secure push: the recorder's session gets no reply, a new one does
+            auth = self.credentials("observer").usrpwd()
+            fresh = zenoh_config.build("client", connect=[self.endpoint], usrpwd=auth)
+            with zenoh_config.session(fresh) as s:
+                for reply in s.get(self.keys.status(service), timeout=timeout_s):
+                    if reply.ok is not None:
+                        return messages.decode(messages.Status, reply.ok.payload)
         return None
 
     def check_alive(self) -> None:

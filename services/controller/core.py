@@ -138,6 +138,6 @@ class ControllerCore:
         return ControllerOutput(self._speedj(state, qd), tel)
 
     def _speedj(self, state: RobotState, qd: np.ndarray) -> SpeedJ:
-        if not np.all(np.isfinite(qd)):
+        if not np.isfinite(qd).all():
             qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
         return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)

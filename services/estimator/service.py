@@ -5,6 +5,7 @@ from __future__ import annotations
 from common.types import PPlus, Telemetry
 from services.estimator.core import EstimatorCore
 from services.node import Mailbox, Node, run_service, serve
+from services.realtime import tune_process
 
 PEERS = ("robot", "controller", "supervisor")
 DEADLOCK_S = 10.0
@@ -16,6 +17,7 @@ def run(node: Node) -> int:
     node.subscribe(node.keys.telemetry, Telemetry, telemetry, m=3)
     put_p_plus = node.publisher(node.keys.p_plus)
     sent: dict[int, PPlus] = {}
+    tune_process(node.cfg, "estimator", node.mode == "realtime")
 
     def handle(tel: Telemetry) -> None:
         out = core.step(tel)

@@ -7,7 +7,7 @@ import time
 from common.messages import Kill, Reset, Veto
 from common.types import Limits, PPlus, RobotState, Telemetry
 from services.node import Mailbox, Node, run_service, serve
-from services.realtime import Deadline, tune_process
+from services.realtime import Deadline, GcPacer, tune_process
 from services.supervisor.core import SupervisorCore, SupervisorInputs
 
 PEERS = ("robot", "controller", "estimator")
@@ -62,9 +62,10 @@ class SupervisorShell:
     def run_realtime(self) -> None:
         """Every 2 ms: integrate what arrived, check freshness by wall clock, publish the heartbeat."""
         clock, limit_s = Deadline(self.cfg.robot.dt_s), self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
-        handled = -1
+        handled, pacer = -1, GcPacer()
         while not self.node.stop.is_set():
             self.node.deadline_misses += clock.wait()
+            pacer.tick()
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
             stale = frozenset(name for name, a in (("state", state), ("telemetry", tel))
@@ -83,7 +84,7 @@ class SupervisorShell:
 
 def run(node: Node) -> int:
     shell = SupervisorShell(node)
-    tune_process(node.cfg)
+    tune_process(node.cfg, "supervisor", node.mode == "realtime")
 
     def body() -> None:
         node.announce()

@@ -212,3 +212,41 @@ def test_malformed_payloads_change_nothing():
     assert remote.summary["median_abs_eps"] == local.summary["median_abs_eps"]
     assert remote.summary["box_travel_m"] == local.summary["box_travel_m"]
     assert not remote.summary["vetoed"]
+
+
+ORPHAN_SCRIPT = """
+import os, sys, time
+from common.config import load_config
+from services.up import System
+system = System(load_config(overrides=['robot.env="pointmass"']), "lockstep").__enter__()
+time.sleep(3)
+print(" ".join(str(c.proc.pid) for c in system.children), flush=True)
+os.kill(os.getpid(), 9)
+"""
+
+
+def running(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_no_child_outlives_a_killed_orchestrator():
+    """SIGKILL of `upaa up` itself: every child gets SIGTERM from the kernel (PR_SET_PDEATHSIG)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", ORPHAN_SCRIPT], capture_output=True, text=True, timeout=120)
+    pids = [int(p) for p in out.stdout.split()]
+    assert len(pids) == 5, out.stderr[-2000:]
+    deadline = time.monotonic() + 15.0
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in pids if running(p)]
+    for p in alive:  # never leave them behind, even when failing
+        os.kill(p, signal.SIGKILL)
+    assert not alive, f"children still running after the orchestrator died: {alive}"

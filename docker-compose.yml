@@ -1,0 +1,134 @@
+# upaa in containers: `docker compose up`. One image (deploy/Dockerfile) for the router and the four
+# services; the same configuration files as `upaa up --secure` (deploy/config, mounted read-only);
+# credentials from deploy/secrets as compose secrets, never inline. See docs/deployment.md.
+#
+# Always secure: the router checks user/password (transport.auth.usrpwd) and access control (default
+# deny, deploy/config/zenoh-acl.json5); every service is a Zenoh client of the router with its own
+# identity and has no listening socket, so no direct link bypasses the router's ACL.
+#
+# Endpoints: inside compose the router is the host name `router`. The endpoint checker accepts only
+# tcp/127.0.0.1 unless a host name is listed in UPAA_ZENOH_DOCKER_HOSTS (set below, docker only).
+#
+# Restart policies: robot and supervisor "no". A crashed robot or supervisor leaves the robot stopped
+# (watchdog, stale heartbeat, lost liveliness token), which is the safe state, and it must stay there
+# until a person has looked: a restarted supervisor would come back with a full tank and no latched
+# veto (the tank is never refilled and a veto is cleared only by an explicit reset), and a restarted
+# robot would forget its protective stop and the controller it locked at arming. Controller and
+# estimator restart on failure: the robot ignores any controller but the one it locked at arming
+# (its watchdog has already stopped it), and without the estimator the supervisor holds and decays
+# p_plus, never above p_max. The router restarts unless stopped; while it is gone every heartbeat
+# goes stale and the robot stops.
+
+x-upaa: &upaa
+  image: upaa:dev
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+  init: true
+  # Real-time: SCHED_FIFO for the non-root user comes from the rtprio ulimit; SYS_NICE lets a root
+  # process do the same; memlock for locking memory. Without them the services run, unprioritised.
+  cap_add:
+    - SYS_NICE
+  ulimits:
+    rtprio: 99
+    memlock: -1
+  volumes:
+    - ./deploy/config:/etc/upaa:ro
+  environment:
+    UPAA_ZENOH_DOCKER_HOSTS: router
+    UPAA__ROBOT__ID: ${UPAA_ROBOT_ID:-r0}
+  depends_on:
+    router:
+      condition: service_healthy
+
+x-health: &health
+  interval: 5s
+  timeout: 5s
+  retries: 3
+  start_period: 60s
+
+services:
+  router:
+    <<: *upaa
+    depends_on: []
+    environment:
+      UPAA_ZENOH_DOCKER_HOSTS: router
+    # The host reaches the router on its own loopback only: upaa status/kill --router tcp/127.0.0.1:7447
+    ports:
+      - "127.0.0.1:7447:7447"
+    restart: unless-stopped
+    command: ["upaa", "run", "router", "--listen", "tcp/router:7447", "--secure",
+              "--users-file", "/run/secrets/zenoh_users", "--acl", "/etc/upaa/zenoh-acl.json5"]
+    secrets: [zenoh_users, observer_password]
+    healthcheck:
+      <<: *health
+      start_period: 20s
+      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
+             "--service", "router", "--user", "observer", "--password-file", "/run/secrets/observer_password"]
+
+  robot:
+    <<: *upaa
+    restart: "no"
+    command: ["upaa", "run", "robot", "--connect", "tcp/router:7447", "--mode", "realtime",
+              "--config", "/etc/upaa/upaa.toml",
+              "--user", "robot", "--password-file", "/run/secrets/robot_password"]
+    secrets: [robot_password]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
+             "--service", "robot", "--user", "robot", "--password-file", "/run/secrets/robot_password"]
+
+  controller:
+    <<: *upaa
+    restart: on-failure
+    command: ["upaa", "run", "controller", "--connect", "tcp/router:7447", "--mode", "realtime",
+              "--config", "/etc/upaa/upaa.toml",
+              "--user", "controller", "--password-file", "/run/secrets/controller_password"]
+    secrets: [controller_password]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
+             "--service", "controller", "--user", "controller",
+             "--password-file", "/run/secrets/controller_password"]
+
+  supervisor:
+    <<: *upaa
+    restart: "no"
+    command: ["upaa", "run", "supervisor", "--connect", "tcp/router:7447", "--mode", "realtime",
+              "--config", "/etc/upaa/upaa.toml",
+              "--user", "supervisor", "--password-file", "/run/secrets/supervisor_password"]
+    secrets: [supervisor_password]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
+             "--service", "supervisor", "--user", "supervisor",
+             "--password-file", "/run/secrets/supervisor_password"]
+
+  estimator:
+    <<: *upaa
+    restart: on-failure
+    command: ["upaa", "run", "estimator", "--connect", "tcp/router:7447", "--mode", "realtime",
+              "--config", "/etc/upaa/upaa.toml",
+              "--user", "estimator", "--password-file", "/run/secrets/estimator_password"]
+    secrets: [estimator_password]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
+             "--service", "estimator", "--user", "estimator",
+             "--password-file", "/run/secrets/estimator_password"]
+
+# Development credentials (obviously fake); replace them before any shared use (docs/deployment.md).
+# The operator's password is for `upaa kill/reset --user operator` from outside; no container needs it.
+secrets:
+  zenoh_users:
+    file: ./deploy/secrets/users.txt
+  observer_password:
+    file: ./deploy/secrets/observer.password
+  robot_password:
+    file: ./deploy/secrets/robot.password
+  controller_password:
+    file: ./deploy/secrets/controller.password
+  supervisor_password:
+    file: ./deploy/secrets/supervisor.password
+  estimator_password:
+    file: ./deploy/secrets/estimator.password

@@ -1,0 +1,66 @@
+"""docker-compose.yml as the tests read it: interpolated, and its container paths mapped to the repo."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+COMPOSE = REPO / "docker-compose.yml"
+CONFIG_MOUNT = "/etc/upaa"  # ./deploy/config, read-only
+SECRETS_MOUNT = "/run/secrets"
+_VAR = re.compile(r"\$\{([A-Z_][A-Z0-9_]*):-([^}]*)\}")
+
+
+def interpolate(text: str, environ: dict[str, str] | None = None) -> str:
+    """Compose's ${NAME:-default} (the only form the file may use), from environ or the default."""
+    env = {} if environ is None else environ
+    out = _VAR.sub(lambda m: env.get(m.group(1)) or m.group(2), text)
+    if "$" in out:
+        raise ValueError(
+            f"unsupported interpolation left in docker-compose.yml: {out[out.index('$') :][:40]}"
+        )
+    return out
+
+
+def load(environ: dict[str, str] | None = None) -> dict[str, Any]:
+    import yaml
+
+    return yaml.safe_load(interpolate(COMPOSE.read_text(), environ))
+
+
+def env_of(service: dict[str, Any]) -> dict[str, str]:
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return {k: str(v) for k, v in env.items()}
+
+
+def local_path(compose: dict[str, Any], path: str) -> Path | None:
+    """The repository file behind a container path (config mount or a secret), None if not one."""
+    if path.startswith(CONFIG_MOUNT + "/"):
+        return REPO / "deploy" / "config" / path[len(CONFIG_MOUNT) + 1 :]
+    if path.startswith(SECRETS_MOUNT + "/"):
+        secret = compose.get("secrets", {}).get(path[len(SECRETS_MOUNT) + 1 :])
+        return (REPO / secret["file"]).resolve() if secret else Path("/nonexistent-secret") / path
+    return None
+
+
+def localize(compose: dict[str, Any], argv: list[str], hosts: dict[str, str]) -> list[str]:
+    """argv with container paths mapped to repo files and tcp/NAME:PORT to the given local endpoints."""
+    out = []
+    for arg in argv:
+        mapped = local_path(compose, arg)
+        arg = str(mapped) if mapped is not None else arg
+        for remote, local in hosts.items():
+            arg = arg.replace(remote, local)
+        out.append(arg)
+    return out
+
+
+def child_env(service: dict[str, Any], extra: dict[str, str]) -> dict[str, str]:
+    """The process environment of a compose service run locally: ours minus UPAA settings, plus its own."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("UPAA")}
+    return {**base, **env_of(service), **extra}

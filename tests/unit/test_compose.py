@@ -1,0 +1,140 @@
+"""docker-compose.yml and deploy/Dockerfile, checked without a Docker engine."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from common import zenoh_config, zenoh_security
+from common.config import ENV_PREFIX, load_config
+from services.cli import build_parser
+from tests.compose_file import COMPOSE, REPO, env_of, load, local_path
+
+pytest.importorskip("yaml")
+SERVICES = ("robot", "controller", "supervisor", "estimator")
+SOURCES = [p for d in ("common", "services") for p in (REPO / d).rglob("*.py")]
+
+
+@pytest.fixture(scope="module")
+def compose():
+    return load()
+
+
+def parse(argv: list[str]):
+    assert argv[0] == "upaa", argv
+    return build_parser().parse_args(argv[1:])
+
+
+def test_five_services_and_one_image(compose):
+    assert set(compose["services"]) == {"router", *SERVICES}
+    for name, svc in compose["services"].items():
+        assert svc["image"] == "upaa:dev", name
+        assert svc["build"] == {"context": ".", "dockerfile": "deploy/Dockerfile"}, name
+
+
+@pytest.mark.parametrize("name", ["router", *SERVICES])
+def test_command_and_healthcheck_are_valid_upaa_commands(compose, name, monkeypatch):
+    svc = compose["services"][name]
+    monkeypatch.setenv(zenoh_config.DOCKER_HOSTS_ENV, env_of(svc)[zenoh_config.DOCKER_HOSTS_ENV])
+    args = parse(svc["command"])
+    assert args.command == "run" and args.service == name
+    assert args.secure or args.user, "compose is always secure"
+    if name == "router":
+        assert zenoh_config.check_endpoint(args.listen, listen=True) == "tcp/router:7447"
+    else:
+        assert args.user == name and args.mode == "realtime"
+        assert zenoh_config.check_endpoint(args.connect) == "tcp/router:7447"
+    check = svc["healthcheck"]["test"]
+    assert check[0] == "CMD"
+    health = parse(check[1:])
+    assert (health.command, health.service, health.router) == ("status", name, "tcp/router:7447")
+    assert health.robot == load_config(environ=env_of(svc)).robot.id
+    assert health.user and health.password_file
+
+
+def test_restart_policies_keep_robot_and_supervisor_down(compose):
+    policy = {name: svc["restart"] for name, svc in compose["services"].items()}
+    assert policy == {"router": "unless-stopped", "robot": "no", "supervisor": "no",
+                      "controller": "on-failure", "estimator": "on-failure"}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["router", *SERVICES])
+def test_realtime_settings_config_mount_and_dependencies(compose, name):
+    svc = compose["services"][name]
+    assert "SYS_NICE" in svc["cap_add"]
+    assert {"rtprio", "memlock"} <= set(svc["ulimits"])
+    assert "./deploy/config:/etc/upaa:ro" in svc["volumes"]
+    if name != "router":
+        assert svc["depends_on"] == {"router": {"condition": "service_healthy"}}
+
+
+def test_every_referenced_file_exists(compose):
+    assert (REPO / compose["services"]["router"]["build"]["dockerfile"]).is_file()
+    for secret in compose["secrets"].values():
+        assert (REPO / secret["file"]).is_file(), secret
+    for name, svc in compose["services"].items():
+        for volume in svc["volumes"]:
+            assert (REPO / volume.split(":")[0]).exists(), volume
+        argv = svc["command"] + svc["healthcheck"]["test"]
+        paths = [a for a in argv if a.startswith("/")]
+        assert paths, name
+        for path in paths:
+            local = local_path(compose, path)
+            assert local is not None and local.is_file(), f"{name}: {path} -> {local}"
+        for secret in svc.get("secrets", []):
+            assert secret in compose["secrets"], (name, secret)
+        used = {a.rsplit("/", 1)[1] for a in argv if a.startswith("/run/secrets/")}
+        assert used <= set(svc.get("secrets", [])), f"{name} reads a secret it is not given"
+
+
+def test_every_environment_variable_is_consumed(compose):
+    code = "\n".join(p.read_text() for p in SOURCES)
+    for name, svc in compose["services"].items():
+        for var, value in env_of(svc).items():
+            if var.startswith(ENV_PREFIX):
+                load_config(environ={var: value})  # a valid config key (unknown keys raise)
+                assert name != "router", "the router reads no upaa configuration"
+            else:
+                assert re.search(rf'"{var}"', code), f"{name}: nothing in common/ or services/ reads {var}"
+
+
+def test_credentials_never_inline(compose):
+    passwords = set(zenoh_security.read_users().values())
+    text = COMPOSE.read_text()
+    assert not any(p in text for p in passwords)
+    for svc in compose["services"].values():
+        assert not any(re.search("pass|secret|token", k, re.I) for k in env_of(svc))
+        argv = svc["command"] + svc["healthcheck"]["test"]
+        assert "--password" not in argv
+
+
+def test_dev_credentials_agree_with_the_acl():
+    users = zenoh_security.read_users()
+    subjects = {u for s in zenoh_security.load_acl()["subjects"] for u in s["usernames"]}
+    assert set(users) == subjects == set(zenoh_security.IDENTITIES)
+    for user, password in users.items():
+        assert zenoh_security.Credentials.from_file(user).password == password
+        assert "dev-only" in password, "the example credentials must look fake"
+
+
+def test_dockerfile_slim_nonroot_and_no_secrets():
+    text = (REPO / "deploy" / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
+    user = re.findall(r"^USER (\S+)", text, re.M)
+    assert user and user[-1].split(":")[0] not in ("root", "0")
+    assert re.search(r"^RUN pip install \.", text, re.M)
+    for src in re.findall(r"^COPY (.+) \S+$", text, re.M):
+        for path in src.split():
+            assert (REPO / path).exists(), path
+    assert "secrets" not in re.sub(r"#.*", "", text)
+    assert "deploy/secrets" in (REPO / ".dockerignore").read_text().split()
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (1.29, apt) not installed")
+def test_docker_compose_config_accepts_the_file():
+    done = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr

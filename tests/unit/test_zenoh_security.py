@@ -1,0 +1,110 @@
+"""Secure mode's static parts: docker host names in endpoints, credentials, and what the ACL allows."""
+
+from __future__ import annotations
+
+import pytest
+import zenoh
+
+from common import zenoh_config as zc
+from common import zenoh_security as zs
+
+PUTS = {  # key -> the only identities that may put it
+    "robot/speedj": {"controller"},
+    "supervisor/limits": {"supervisor"},
+    "supervisor/veto": {"supervisor"},
+    "supervisor/kill": {"operator"},
+    "supervisor/reset": {"operator"},
+    "robot/state": {"robot"},
+    "controller/telemetry": {"controller"},
+    "estimator/p_plus": {"estimator"},
+}
+
+
+def allowed(acl: dict, message: str, key: str, flow: str = "ingress") -> set[str]:
+    """The user names for which some allow rule covers (message, flow, key)."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    users = {s["id"]: set(s["usernames"]) for s in acl["subjects"]}
+    out: set[str] = set()
+    for policy in acl["policies"]:
+        for rule in (rules[r] for r in policy["rules"]):
+            hit = rule["permission"] == "allow" and message in rule["messages"]
+            hit = hit and flow in rule.get("flows", ["ingress", "egress"])
+            if hit and any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key)) for k in rule["key_exprs"]):
+                out |= set().union(*(users[s] for s in policy["subjects"]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def acl():
+    return zs.load_acl()
+
+
+def test_default_deny_and_no_deny_rules(acl):
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+
+
+@pytest.mark.parametrize(("key", "who"), sorted(PUTS.items()))
+def test_only_the_owner_may_put(acl, key, who):
+    assert allowed(acl, "put", f"upaa/r0/{key}") == who
+    assert allowed(acl, "put", f"upaa/r7/{key}") == who  # every robot id
+
+
+def test_observer_puts_nothing_and_sees_everything(acl):
+    for message in ("put", "delete", "liveliness_token", "declare_queryable", "reply"):
+        assert "observer" not in allowed(acl, message, "upaa/r0/**")
+        assert "observer" not in allowed(acl, message, "upaa/r0/@alive/robot")
+    for message in ("declare_subscriber", "query", "liveliness_query"):
+        assert set(zs.IDENTITIES) <= allowed(acl, message, "upaa/r0/robot/state")
+    assert set(zs.IDENTITIES) <= allowed(acl, "liveliness_query", "upaa/r0/@alive/*")
+    for message in ("put", "reply", "liveliness_token", "declare_subscriber"):
+        assert set(zs.IDENTITIES) <= allowed(acl, message, "upaa/r0/robot/state", "egress")
+
+
+@pytest.mark.parametrize("service", ["robot", "controller", "supervisor", "estimator"])
+def test_each_service_announces_only_itself(acl, service):
+    assert allowed(acl, "liveliness_token", f"upaa/r0/@alive/{service}") == {service}
+    assert allowed(acl, "declare_queryable", f"upaa/r0/{service}/status") == {service}
+    assert service in allowed(acl, "reply", "upaa/r0/*/status")
+
+
+def test_credentials_from_files(tmp_path):
+    file = tmp_path / "pw"
+    file.write_text("s3cret\n")
+    cred = zs.Credentials.from_file("controller", file)
+    assert cred.usrpwd() == {"user": "controller", "password": "s3cret"}
+    assert "s3cret" not in repr(cred)
+    file.write_text("")
+    with pytest.raises(zs.SecurityError):
+        zs.Credentials.from_file("controller", file)
+    with pytest.raises(zs.SecurityError):
+        zs.Credentials.from_file("controller", tmp_path / "missing")
+
+
+def test_router_security_and_a_bad_acl(tmp_path):
+    sec = zs.router_security(None, None)
+    cfg = zc.build("router", [zc.endpoint(zc.free_port())], **sec)
+    assert cfg.get_json("transport/auth/usrpwd/dictionary_file").strip('"') == str(zs.DEFAULT_USERS)
+    bad = tmp_path / "acl.json5"
+    bad.write_text("{enabled: true, default_permission: 'allow'}")
+    with pytest.raises(zs.SecurityError):
+        zs.load_acl(bad)
+    with pytest.raises(zc.ZenohConfigError):
+        zc.build("peer", access_control=zs.load_acl())
+
+
+def test_container_names_only_when_listed(monkeypatch):
+    monkeypatch.delenv(zc.DOCKER_HOSTS_ENV, raising=False)
+    with pytest.raises(zc.ZenohConfigError, match="only tcp/127.0.0.1:PORT"):
+        zc.check_endpoint("tcp/router:7447")
+    monkeypatch.setenv(zc.DOCKER_HOSTS_ENV, "router")
+    assert zc.check_endpoint("tcp/router:7447") == "tcp/router:7447"
+    assert zc.check_endpoint("tcp/router:7447", listen=True) == "tcp/router:7447"
+    for bad in ("tcp/robot:7447", "tcp/0.0.0.0:7447", "tcp/192.168.1.2:7447", "tcp/localhost:7447",
+                "tcp/router.example.com:7447", "udp/router:7447"):  # fmt: skip
+        with pytest.raises(zc.ZenohConfigError):
+            zc.check_endpoint(bad)
+    for bad in ("localhost", "0.0.0.0", "10.0.0.1", "a.b", "127.0.0.1"):
+        monkeypatch.setenv(zc.DOCKER_HOSTS_ENV, bad)
+        with pytest.raises(zc.ZenohConfigError):
+            zc.docker_hosts()
