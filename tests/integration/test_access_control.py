@@ -1,0 +1,261 @@
+"""Secure mode against a real router: who may connect, who may command, and no way around the router."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common import messages
+from common import zenoh_config as zc
+from common.config import load_config
+from common.types import SpeedJ
+from common.zenoh_security import Credentials
+from services import tools
+from services.up import System
+from tests.integration import procs
+
+pytestmark = pytest.mark.integration
+# Holding still while RUNNING: every speedj the robot obeys would show as motion.
+HOLD = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600"]
+STILL = 1e-3  # [m/s]
+
+
+def upaa(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=procs.REPO, capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+
+
+def client(endpoint: str, identity: str | None) -> zenoh.Session:
+    auth = Credentials.from_file(identity).usrpwd() if identity else None
+    return zenoh.open(zc.build("client", connect=[endpoint], usrpwd=auth))
+
+
+class Witness:
+    """An observer's subscriber: what the router actually delivered on a key expression."""
+
+    def __init__(self, endpoint: str, key: str) -> None:
+        self.session = client(endpoint, "observer")
+        self.payloads: list[bytes] = []
+        self._sub = self.session.declare_subscriber(key, lambda s: self.payloads.append(s.payload.to_bytes()))
+
+    def saw(self, marker: bytes) -> int:
+        return sum(marker in p for p in list(self.payloads))
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def secure_router():
+    port = zc.free_port()
+    child = procs.start([sys.executable, "-u", "-m", "services.cli", "run", "router", "--port", str(port),
+                         "--secure"])  # fmt: skip
+    try:
+        child.wait_for_line(r"^router listening on tcp/127\.0\.0\.1:\d+$", timeout_s=20)
+        yield zc.endpoint(port)
+    finally:
+        child.stop()
+
+
+BAD_LOGINS = [None, {"user": "controller", "password": "wrong"}, {"user": "mallory", "password": "x"}]
+
+
+@pytest.mark.parametrize("usrpwd", BAD_LOGINS)
+def test_clients_without_valid_credentials_are_refused(secure_router, usrpwd):
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zc.build("client", connect=[secure_router], usrpwd=usrpwd)).close()
+
+
+def test_status_healthcheck_needs_credentials(secure_router):
+    assert upaa("status", "--router", secure_router, "--service", "router").returncode == 1
+    done = upaa("status", "--router", secure_router, "--service", "router", "--user", "observer")
+    assert done.returncode == 0, done.stderr
+    wrong = Path(procs.REPO / "deploy" / "secrets" / "robot.password")
+    done = upaa("status", "--router", secure_router, "--service", "router", "--user", "observer",
+                "--password-file", str(wrong))  # fmt: skip
+    assert done.returncode == 1 and "credentials" in done.stderr
+
+
+def test_a_peer_without_credentials_is_isolated(secure_router):
+    witness = Witness(secure_router, "upaa/**")
+    try:
+        intruder = zenoh.open(zc.build("peer", connect=[secure_router]))  # a peer opens even when refused
+        try:
+            time.sleep(0.5)
+            for _ in range(20):
+                intruder.put("upaa/r0/robot/speedj", b"INTRUDER")
+                time.sleep(0.01)
+            assert not list(intruder.liveliness().get("upaa/r0/@alive/*", timeout=0.5))
+        finally:
+            intruder.close()
+        time.sleep(0.3)
+        assert witness.saw(b"INTRUDER") == 0
+    finally:
+        witness.close()
+
+
+@pytest.fixture(scope="module")
+def held():
+    """A secure system, RUNNING, its controller holding the robot still (task.speed = 0)."""
+    with System(load_config(overrides=HOLD), "realtime", secure=True) as system:
+        deadline = time.monotonic() + 120
+        while (status_or_none(system, "robot") or {}).get("lifecycle") != "RUNNING" or not system.rec.limits:
+            system.check_alive()
+            assert time.monotonic() < deadline, "the secure system never reached RUNNING"
+            time.sleep(0.2)
+        yield system
+
+
+def status(system: System, service: str) -> dict:
+    """The service's status from a fresh observer session (the recorder's may lag on a loaded machine)."""
+    for _ in range(10):
+        st = status_or_none(system, service)
+        if st is not None:
+            return st
+    raise AssertionError(f"{service} does not answer its status query")
+
+
+def status_or_none(system: System, service: str) -> dict | None:
+    rows = tools.status(system.endpoint, system.cfg.robot.id, 2.0, auth=system.credentials("observer"))
+    return next((r.status for r in rows if r.service == service and r.status), None)
+
+
+def listening_ports(pid: int) -> set[int]:
+    """TCP ports the process (any thread) listens on, from /proc: its socket inodes in LISTEN state."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().as_posix()
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for table in ("tcp", "tcp6"):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[3] == "0A" and cols[9] in inodes:  # 0A = LISTEN
+                ports.add(int(cols[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def test_services_listen_nowhere_so_only_the_router_can_be_reached(held):
+    router_port = int(held.endpoint.rsplit(":", 1)[1])
+    assert listening_ports(held.child("router").proc.pid) == {router_port}  # the probe works
+    for name in ("robot", "controller", "supervisor", "estimator"):
+        assert listening_ports(held.child(name).proc.pid) == set(), f"{name} has a listening socket"
+
+
+def speedj_flood(session: zenoh.Session, key: str, n_joints: int, marker: int, attachment: bytes) -> None:
+    """200 speedj at about 1 kHz, 0.5 rad/s on every joint; the seq carries a marker."""
+    qd = np.full(n_joints, 0.5)
+    for i in range(200):
+        session.put(key, messages.encode(SpeedJ(marker + i, qd, 20.0)), attachment=attachment)
+        time.sleep(0.001)
+
+
+def robot_speeds_since(system: System, t0: float) -> list[float]:
+    return [float(np.linalg.norm(system.rec.state[k].actual_TCP_speed[:3]))
+            for k, t in list(system.rec.state_t.items()) if t > t0]  # fmt: skip
+
+
+def test_an_observer_cannot_command_the_robot(held):
+    keys, controller_zid = held.keys, status(held, "controller")["zid"]
+    n = len(held.rec.state[max(held.rec.state)].actual_q)
+    witness = Witness(held.endpoint, keys.speedj)
+    observer, controller = client(held.endpoint, "observer"), client(held.endpoint, "controller")
+    try:
+        assert not held.rec.limits[max(held.rec.limits)].veto, (
+            "vetoed before the test (an overloaded machine?)"
+        )
+        before = status(held, "robot")["rejected"]
+        t0 = time.monotonic()
+        for attachment in (controller_zid.encode(), b"observer"):  # forged sender id, then its own
+            speedj_flood(observer, keys.speedj, n, 10**9, attachment)
+        time.sleep(0.3)
+        speeds = robot_speeds_since(held, t0)
+        assert len(speeds) > 10 and max(speeds) < STILL, f"the robot moved: {max(speeds):.4f} m/s"
+        assert status(held, "robot")["rejected"] == before, "an observer's speedj reached the robot"
+        assert not any(_seq(p) >= 10**9 for p in witness.payloads), "the router forwarded it"
+        # Positive control: the same put from the controller identity (with its own session's id,
+        # not the locked one) passes the router, reaches the robot and is rejected there as foreign.
+        speedj_flood(controller, keys.speedj, n, 2 * 10**9, b"another-controller")
+        time.sleep(0.3)
+        assert any(_seq(p) >= 2 * 10**9 for p in witness.payloads)
+        assert status(held, "robot")["rejected"] > before
+    finally:
+        for s in (witness, observer, controller):
+            s.close()
+
+
+def _seq(payload: bytes) -> int:
+    try:
+        return messages.decode(SpeedJ, payload).seq
+    except messages.DecodeError:
+        return -1
+
+
+def _latched(system: System, since: float) -> bool:
+    return any(lim.veto for k, lim in list(system.rec.limits.items()) if k >= since)
+
+
+def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
+    keys = held.keys
+    witness = Witness(held.endpoint, "upaa/*/supervisor/*")
+    sessions = {who: client(held.endpoint, who) for who in ("controller", "observer", "operator")}
+    try:
+        start = max(held.rec.limits)
+        assert not held.rec.limits[start].veto, "vetoed before the test (an overloaded machine?)"
+        for who in ("controller", "observer"):
+            s = sessions[who]
+            s.put(keys.veto, messages.encode(messages.Veto(0, f"by-{who}", time.monotonic())))
+            s.put(keys.kill, messages.encode(messages.Kill(time.monotonic(), f"by-{who}", "test")))
+            s.put(keys.reset, messages.encode(messages.Reset(time.monotonic(), f"by-{who}")))
+        time.sleep(0.5)
+        assert not _latched(held, start), "a veto or kill from the controller or observer took effect"
+        assert witness.saw(b"by-controller") == 0 and witness.saw(b"by-observer") == 0
+        assert max(robot_speeds_since(held, time.monotonic() - 0.4)) < STILL
+        # The operator's kill passes and latches the veto; the controller's reset then does nothing.
+        sessions["operator"].put(
+            keys.kill, messages.encode(messages.Kill(time.monotonic(), "by-operator", "t"))
+        )
+        _wait(lambda: _latched(held, start), 5.0, "the operator's kill to latch a veto")
+        assert witness.saw(b"by-operator") == 1
+        sessions["controller"].put(
+            keys.reset, messages.encode(messages.Reset(time.monotonic(), "by-controller"))
+        )
+        time.sleep(1.0)
+        assert held.rec.limits[max(held.rec.limits)].veto, "the controller's reset cleared the veto"
+        assert witness.saw(b"by-controller") == 0
+        sessions["operator"].put(keys.reset, messages.encode(messages.Reset(time.monotonic(), "by-operator")))
+        _wait(lambda: not held.rec.limits[max(held.rec.limits)].veto, 8.0, "the operator's reset")
+    finally:
+        witness.close()
+        for s in sessions.values():
+            s.close()
+
+
+def test_status_and_liveliness_work_for_every_identity(held):
+    """Default deny must still let each identity see tokens and status, or READY and health break silently."""
+    for identity in ("robot", "controller", "supervisor", "estimator", "operator", "observer"):
+        for _ in range(5):  # a loaded machine may miss an answer; a denied one never comes
+            rows = tools.status(held.endpoint, held.cfg.robot.id, 2.0, auth=Credentials.from_file(identity))
+            if all(r.alive and r.status for r in rows):
+                break
+        assert all(r.alive and r.status for r in rows), (identity, rows)
+        assert {r.service for r in rows} == {"robot", "controller", "supervisor", "estimator"}
+    done = upaa("status", "--router", held.endpoint, "--service", "robot", "--user", "robot")
+    assert done.returncode == 0 and "RUNNING" in done.stdout, done.stdout + done.stderr
+
+
+def _wait(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)

@@ -1,0 +1,94 @@
+"""docker-compose.yml emulated without an engine: its commands and environment, the host `router` as
+127.0.0.1 on a free port, container paths as the repo's files; a short push, then every healthcheck."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+
+from common import zenoh_config as zc
+from common.config import load_config
+from common.reference import nominal_duration_s
+from common.zenoh_security import Credentials
+from services.sim import max_ticks
+from services.up import Recorder
+from tests.compose_file import REPO, child_env, load, localize
+from tests.integration import procs
+
+pytest.importorskip("yaml")
+pytestmark = pytest.mark.integration
+SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}  # the test's only additions
+STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
+
+
+def python_argv(argv: list[str]) -> list[str]:
+    assert argv[0] == "upaa"
+    return [sys.executable, "-u", "-m", "services.cli", *argv[1:]]
+
+
+def healthy(check: list[str], env: dict[str, str]) -> bool:
+    assert check[0] == "CMD"
+    done = subprocess.run(python_argv(check[1:]), cwd=REPO, env=env, capture_output=True, timeout=60)
+    return done.returncode == 0
+
+
+def wait_healthy(
+    name: str, check: list[str], env: dict[str, str], child: procs.Child, timeout_s: float
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not healthy(check, env):
+        if child.popen.poll() is not None or time.monotonic() > deadline:
+            raise AssertionError(f"{name} never became healthy:\n{child.output()[-3000:]}")
+        time.sleep(0.5)
+
+
+def test_compose_services_complete_a_short_push():
+    compose = load()
+    endpoint = zc.endpoint(zc.free_port())
+    hosts = {"tcp/router:7447": endpoint}
+    services = compose["services"]
+    children: dict[str, procs.Child] = {}
+    session = None
+    try:
+        router = services["router"]
+        env = child_env(router, SHORT)
+        children["router"] = procs.start(python_argv(localize(compose, router["command"], hosts)), env=env)
+        wait_healthy(
+            "router", localize(compose, router["healthcheck"]["test"], hosts), env, children["router"], 60
+        )
+        cfg = load_config(
+            REPO / "deploy" / "config" / "upaa.toml", environ={**SHORT, **child_env(services["robot"], {})}
+        )
+        observer = Credentials.from_file(
+            "observer", localize(compose, ["/run/secrets/observer_password"], {})[0]
+        )
+        session = zenoh.open(zc.build("client", connect=[endpoint], usrpwd=observer.usrpwd()))
+        rec = Recorder(cfg)
+        handles = rec.attach(session)
+        for name in ("supervisor", "estimator", "controller", "robot"):
+            assert services[name]["depends_on"] == {"router": {"condition": "service_healthy"}}
+            argv = python_argv(localize(compose, services[name]["command"], hosts))
+            children[name] = procs.start(argv, env=child_env(services[name], SHORT))
+        end, deadline = None, time.monotonic() + 240
+        while end is None:
+            end = rec.end_tick(nominal_duration_s(cfg.task), max_ticks(cfg))
+            dead = [n for n, c in children.items() if c.popen.poll() is not None]
+            assert not dead, f"{dead[0]} exited:\n{children[dead[0]].output()[-3000:]}"
+            assert time.monotonic() < deadline, "the push did not finish"
+            time.sleep(0.2)
+        assert rec.veto() is None, rec.veto()
+        assert rec.progress_fields()["box_travel_m"] > 0.05  # the box moved (0.2 m push: about 0.09 m)
+        for name in ("robot", "controller", "supervisor", "estimator"):
+            check = localize(compose, services[name]["healthcheck"]["test"], hosts)
+            assert healthy(check, child_env(services[name], SHORT)), f"{name}'s healthcheck failed"
+        del handles
+    finally:
+        if session is not None:
+            session.close()
+        for name in STOP_ORDER:
+            if name in children:
+                children[name].stop()
