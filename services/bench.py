@@ -10,6 +10,7 @@ ratios as well as times, with the load average before and after.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -237,6 +238,12 @@ def loop_config(args: argparse.Namespace):
     return load_config(args.config, [*sets, *args.sets])
 
 
+def _low_fifo() -> None:
+    """py-spy itself at SCHED_FIFO 5: above ordinary load, below every service (else it gets no samples)."""
+    with contextlib.suppress(PermissionError, OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+
+
 def pyspy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
     """py-spy (if installed) sampling a process without stopping it, as raw collapsed stacks."""
     exe = Path(sys.executable).with_name("py-spy")
@@ -247,7 +254,7 @@ def pyspy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
         "record",
         "--nonblocking",
         "-r",
-        "250",
+        "500",
         "-d",
         str(int(seconds)),
         "-f",
@@ -257,23 +264,38 @@ def pyspy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
         "-p",
         str(pid),
     ]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=_low_fifo,
+    )
 
 
-def top_frames(collapsed: Path, n: int = 15) -> list[tuple[str, float]]:
-    """The functions where the samples were (self time), as shares of all samples of the file."""
+HOT = {"controller": "on_state", "robot": "run_realtime"}  # the stacks that are the hot path
+IDLE = ("Deadline.wait", "Event.wait", "Condition.wait")
+
+
+def top_frames(collapsed: Path, within: str = "", n: int = 15) -> list[tuple[str, float]]:
+    """Self time by function, as shares of the samples whose stack passes through `within` (not idle)."""
     self_count: dict[str, int] = {}
     total = 0
     for line in collapsed.read_text().splitlines():
         stack, _, count = line.rpartition(" ")
-        if not stack or not count.isdigit():
+        if not stack or not count.isdigit() or (within and within not in stack):
             continue
         leaf = stack.split(";")[-1]
+        if any(leaf.startswith(idle) for idle in IDLE):
+            continue
         leaf = leaf.split(" (", 1)[0] + " (" + leaf.rsplit("/", 1)[-1] if "/" in leaf else leaf
         self_count[leaf] = self_count.get(leaf, 0) + int(count)
         total += int(count)
     ranked = sorted(self_count.items(), key=lambda kv: -kv[1])[:n]
-    return [(name, round(100.0 * c / max(total, 1), 1)) for name, c in ranked]
+    return [
+        (f"{name} [{total} samples]" if i == 0 else name, round(100.0 * c / max(total, 1), 1))
+        for i, (name, c) in enumerate(ranked)
+    ]
 
 
 def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
@@ -307,7 +329,7 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
                     spy.wait(30)
                 except subprocess.TimeoutExpired:
                     os.killpg(spy.pid, 9)
-                profiles[name] = top_frames(out) if out.exists() else []
+                profiles[name] = top_frames(out, HOT[name]) if out.exists() else []
         robot, controller = system.status("robot", 3.0), system.status("controller", 3.0)
         result = system.result(end)
     wall = t1 - first.get("t", t_start)
@@ -328,6 +350,20 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
         "box_travel_m": s["box_travel_m"],
         "profiles": profiles,
     }
+
+
+def loop_run_retrying(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
+    """loop_run, once more if start-up failed with two peers never seeing each other (seen a few times
+    here with Zenoh 1.10.2 peers that start together; reported, not root-caused)."""
+    from services.up import UpError
+
+    try:
+        return loop_run(cfg, lowlatency, profile_dir)
+    except UpError as exc:
+        if "peers not ready" not in str(exc):
+            raise
+        print(f"upaa bench: start-up failed, retrying once: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return loop_run(cfg, lowlatency, profile_dir)
 
 
 def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[dict]:
@@ -395,13 +431,13 @@ def bench_loop(args: argparse.Namespace) -> dict[str, Any]:
     rows, details = [], []
     for ll in settings(args):
         floor = transport_probe(ll, args.pings)  # the floor, in this same invocation
-        run = loop_run(cfg, ll)
+        run = loop_run_retrying(cfg, ll)
         rows += loop_rows(run, floor, min(60.0, args.loop_s))
         details.append({"floor": floor, "run": run, "load_after": load()})
     out = {"rows": rows, "details": {"runs": details, "env": args.loop_env, "loop_s": args.loop_s}}
     if args.profile:  # a separate, shorter run: sampling perturbs what it measures
         short = argparse.Namespace(**{**vars(args), "loop_s": 25.0})
-        prof = loop_run(loop_config(short), False, Path(args.out))
+        prof = loop_run_retrying(loop_config(short), False, Path(args.out))
         out["profile"] = {
             "note": "py-spy --nonblocking at 250 Hz for 20 s; self-time shares [%]; e2e perturbed",
             "e2e_p50_us": prof["robot"].get("e2e_p50_us"),

@@ -133,6 +133,29 @@ class GcPacer:
         gc.enable()
 
 
+_PM_QOS: list[int] = []  # the open /dev/cpu_dma_latency request, held for the process's lifetime
+
+
+def hold_cpu_latency(us: int = 0) -> bool:
+    """A PM QoS request: CPUs may not enter idle states slower to leave than `us` while this process
+    lives (the kernel drops it when the file closes). On this VM an idle vCPU otherwise halts, and
+    waking it costs a Zenoh hop ~180 us: one hop p50 measured 218 us without, 32 us with. Opt-in:
+    the two realtime runs with it both ended in a stale_state veto (docs/performance.md)."""
+    if _PM_QOS:
+        return True
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+    except OSError:
+        return False
+    try:
+        os.write(fd, int(us).to_bytes(4, "little", signed=True))
+    except OSError:
+        os.close(fd)
+        return False
+    _PM_QOS.append(fd)
+    return True
+
+
 def _threads() -> list[int]:
     try:
         return [int(t) for t in os.listdir("/proc/self/task")]
@@ -145,13 +168,15 @@ def tune_process(cfg: Config, service: str = "", realtime: bool = True, *, cpus:
     callbacks are not starved by ordinary load), a 1 us timer slack, optional CPU affinity, and a
     raised GC threshold. Returns a short description of what took effect.
 
-    SCHED_FIFO only with realtime (lockstep has no deadlines, and at full speed real-time threads
-    would starve the ordinary processes around it) and unless $UPAA_RT_FIFO is "0"; cpus (e.g. "1"
-    or "0,1") defaults to $UPAA_RT_CPUS.
+    SCHED_FIFO unless $UPAA_RT_FIFO is "0" ("realtime": only in the realtime mode). Lockstep keeps it
+    too: measured beside another real-time system on 2 cores, it ran at 85 ticks/s without and 270
+    with. $UPAA_RT_CPU_LATENCY_US=0 adds a PM QoS idle-latency request (hold_cpu_latency; off by
+    default, see docs/performance.md). cpus (e.g. "1" or "0,1") defaults to $UPAA_RT_CPUS.
     """
     gc.set_threshold(100_000, 50, 50)
     done = []
-    if realtime and os.environ.get("UPAA_RT_FIFO", "1") != "0":
+    want = os.environ.get("UPAA_RT_FIFO", "1")  # "0": never; "realtime": not in lockstep
+    if want != "0" and (realtime or want != "realtime"):
         param = os.sched_param(PRIORITY.get(service, DEFAULT_PRIORITY))
         ok = 0
         for tid in _threads():
@@ -160,6 +185,9 @@ def tune_process(cfg: Config, service: str = "", realtime: bool = True, *, cpus:
                 ok += 1
         if ok:
             done.append(f"SCHED_FIFO {param.sched_priority} on {ok} threads")
+    latency = os.environ.get("UPAA_RT_CPU_LATENCY_US", "off")  # opt-in, e.g. "0" (see hold_cpu_latency)
+    if latency != "off" and want != "0" and hold_cpu_latency(int(latency)):
+        done.append(f"cpu idle latency <= {int(latency)} us")
     with contextlib.suppress(OSError, AttributeError):
         if ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1000, 0, 0, 0) == 0:
             done.append("timer slack 1 us")

@@ -33,7 +33,6 @@ def run(node: Node) -> int:
     put_telemetry = node.publisher(node.keys.telemetry)
     first = initial_limits(SupervisorCore(cfg))  # limits(-1), as the in-process runner has it
     answered: dict[int, tuple] = {}  # seq -> output: a re-sent state(k) gets the same answer
-    tune_process(cfg, "controller", node.mode == "realtime")
     wait, compute = Samples(), Samples()  # arrival -> step starts; step starts -> speedj sent [s]
     pacer: list[GcPacer] = []
     node.metrics_fn = lambda: {**wait.percentiles_us("wait"), **compute.percentiles_us("compute"),
@@ -91,6 +90,7 @@ def run(node: Node) -> int:
     def body() -> None:
         node.announce()
         node.wait_for_peers(PEERS, timeout_s=60.0)
+        tune_process(cfg, "controller", node.mode == "realtime")  # links up: real-time from here
         # rtde: actual_TCP_force; can: SYNC, then wait for the TPDO pair. Lockstep waits long enough
         # that load never changes the result (staleness still counts ticks); realtime half a period.
         wait_ms = 200.0 if node.mode == "lockstep" else 0.5e3 * cfg.robot.dt_s

@@ -17,7 +17,6 @@ def run(node: Node) -> int:
     node.subscribe(node.keys.telemetry, Telemetry, telemetry, m=3)
     put_p_plus = node.publisher(node.keys.p_plus)
     sent: dict[int, PPlus] = {}
-    tune_process(node.cfg, "estimator", node.mode == "realtime")
 
     def handle(tel: Telemetry) -> None:
         out = core.step(tel)
@@ -30,6 +29,7 @@ def run(node: Node) -> int:
     def body() -> None:
         node.announce()
         node.wait_for_peers(PEERS, timeout_s=60.0)
+        tune_process(node.cfg, "estimator", node.mode == "realtime")  # links up: real-time from here
         resend = lambda seq: put_p_plus(sent[seq]) if seq in sent else None  # noqa: E731
         serve(node, telemetry, handle, resend, every=True, deadlock_s=DEADLOCK_S)
 

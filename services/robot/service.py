@@ -203,11 +203,11 @@ def run(node: Node, robot: Robot | None = None) -> int:
     except BaseException:
         node.close()  # closes the robot too (a closer), and the RTDE server if it started
         raise
-    tune_process(node.cfg, "robot", node.mode == "realtime")
 
     def body() -> None:
         node.announce()
         node.wait_for_peers(PEERS, timeout_s=60.0)
+        tune_process(node.cfg, "robot", node.mode == "realtime")  # links up: real-time from here
         shell.run_lockstep() if node.mode == "lockstep" else shell.run_realtime()
 
     return run_service(node, body)

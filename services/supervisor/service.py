@@ -84,11 +84,11 @@ class SupervisorShell:
 
 def run(node: Node) -> int:
     shell = SupervisorShell(node)
-    tune_process(node.cfg, "supervisor", node.mode == "realtime")
 
     def body() -> None:
         node.announce()
         node.wait_for_peers(PEERS, timeout_s=60.0)
+        tune_process(node.cfg, "supervisor", node.mode == "realtime")  # links up: real-time from here
         shell.core.arm()
         if node.mode == "realtime":
             shell.run_realtime()
