@@ -246,8 +246,20 @@ class System:
         self._handles = self.rec.attach(self.session)
         args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
         args += ["--lowlatency"] if self.lowlatency else []
-        for name in START_ORDER:
+        for name in START_ORDER:  # one at a time: peers that start together can miss each other
             self.children.append(spawn(name, ["run", name, *args], self.workdir))
+            self.wait_alive(name, 60.0)
+
+    def wait_alive(self, name: str, timeout_s: float) -> None:
+        """Until the service's liveliness token is seen (it declares it once it has subscribed)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            replies = self.session.liveliness().get(self.keys.alive(name), timeout=0.5)
+            if any(r.ok is not None for r in replies):
+                return
+            self.check_alive()
+            time.sleep(0.05)
+        raise UpError(f"{name} did not come alive within {timeout_s:.0f} s:\n{self.child(name).tail()}")
 
     def credentials(self, identity: str) -> Credentials | None:
         """An identity's credentials from deploy/secrets in secure mode (None otherwise)."""
