@@ -250,7 +250,14 @@ def test_status_and_liveliness_work_for_every_identity(held):
                 break
         assert all(r.alive and r.status for r in rows), (identity, rows)
         assert {r.service for r in rows} == {"robot", "controller", "supervisor", "estimator"}
-    done = upaa("status", "--router", held.endpoint, "--service", "robot", "--user", "robot")
+    # after a reset (an earlier test), the robot unlocks its protective stop only after 5 s, and the
+    # supervisor stays ARMED until then: wait for RUNNING rather than expect it at once
+    deadline = time.monotonic() + 15.0
+    while True:
+        done = upaa("status", "--router", held.endpoint, "--service", "robot", "--user", "robot")
+        if (done.returncode == 0 and "RUNNING" in done.stdout) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert done.returncode == 0 and "RUNNING" in done.stdout, done.stdout + done.stderr
 
 
