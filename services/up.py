@@ -69,10 +69,14 @@ class Child:
 
 
 def _own_group_dies_with_parent() -> None:
-    """In the child: its own process group, and SIGTERM when the parent goes (even by SIGKILL)."""
+    """In the child: its own process group, and SIGKILL when the parent goes (even by SIGKILL).
+
+    SIGKILL, not SIGTERM: with its orchestrator gone, a graceful close can hang on a vanished
+    router, and a service that outlives `upaa up` is worse than one that stops abruptly.
+    """
     os.setsid()
     libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     if os.getppid() == 1:  # the parent died before prctl took effect
         os._exit(1)
 

@@ -163,6 +163,15 @@ class system_without:  # noqa: N801 - reads as a phrase at the call site
         assert not dead, f"{dead} died"
 
 
+def status_with_retries(system: System, name: str, attempts: int = 20):
+    """A full-speed lockstep run answers status queries late: ask until one answer comes."""
+    for _ in range(attempts):
+        st = system.status(name, 1.0)
+        if st is not None:
+            return st
+    raise AssertionError(f"{name} never answered its status query")
+
+
 def garbage_payloads(n_joints: int) -> list[bytes]:
     bad_state = RobotState(0.0, 1, *[np.zeros(n_joints + 4)] * 2, *[np.zeros(6)] * 3)
     nan_speedj = messages.encode(SpeedJ(1, np.zeros(n_joints), 1.0)).replace(
@@ -201,8 +210,8 @@ def test_malformed_payloads_change_nothing():
         thread.start()
         try:
             end = system.wait_for_end()
-            rejected = {name: system.status(name).rejected for name in ("robot", "controller", "supervisor",
-                                                                       "estimator")}  # fmt: skip
+            rejected = {name: status_with_retries(system, name).rejected
+                        for name in ("robot", "controller", "supervisor", "estimator")}  # fmt: skip
         finally:
             stop.set()
             thread.join(5.0)
@@ -235,7 +244,7 @@ def running(pid: int) -> bool:
 
 
 def test_no_child_outlives_a_killed_orchestrator():
-    """SIGKILL of `upaa up` itself: every child gets SIGTERM from the kernel (PR_SET_PDEATHSIG)."""
+    """SIGKILL of `upaa up` itself: every child gets SIGKILL from the kernel (PR_SET_PDEATHSIG)."""
     import subprocess
     import sys
 
