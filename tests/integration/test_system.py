@@ -183,7 +183,7 @@ def garbage_payloads(n_joints: int) -> list[bytes]:
         nan_speedj,  # a NaN inside a valid-looking command
         b"\x92\x01\x02",  # msgpack, but not a map
         messages.encode(Limits(1, np.full(7, np.nan), 1.0, 1.0, 1.0)),  # NaN and a wrong length
-        bytes(200_000),  # huge: rejected before decoding
+        bytes(100_000),  # over the 64 KiB limit: rejected before decoding
     ]
 
 
@@ -202,7 +202,7 @@ def test_malformed_payloads_change_nothing():
                 for pub in pubs:
                     for payload in garbage_payloads(3):
                         pub.put(payload)
-                time.sleep(0.01)
+                time.sleep(0.05)  # 20 Hz: the test is about rejection, not about load
             for pub in pubs:
                 pub.undeclare()
 
