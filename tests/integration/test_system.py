@@ -163,15 +163,6 @@ class system_without:  # noqa: N801 - reads as a phrase at the call site
         assert not dead, f"{dead} died"
 
 
-def status_with_retries(system: System, name: str, attempts: int = 20):
-    """A full-speed lockstep run answers status queries late: ask until one answer comes."""
-    for _ in range(attempts):
-        st = system.status(name, 1.0)
-        if st is not None:
-            return st
-    raise AssertionError(f"{name} never answered its status query")
-
-
 def garbage_payloads(n_joints: int) -> list[bytes]:
     bad_state = RobotState(0.0, 1, *[np.zeros(n_joints + 4)] * 2, *[np.zeros(6)] * 3)
     nan_speedj = messages.encode(SpeedJ(1, np.zeros(n_joints), 1.0)).replace(
@@ -210,13 +201,15 @@ def test_malformed_payloads_change_nothing():
         thread.start()
         try:
             end = system.wait_for_end()
-            rejected = {name: status_with_retries(system, name).rejected
+            # every service logs (rate-limited) and counts what it drops; the log needs no query,
+            # which a full-speed lockstep run answers late
+            rejected = {name: "dropped bad message" in system.child(name).log_path.read_text()
                         for name in ("robot", "controller", "supervisor", "estimator")}  # fmt: skip
         finally:
             stop.set()
             thread.join(5.0)
         remote = system.result(end)
-    assert all(count > 0 for count in rejected.values()), rejected
+    assert all(rejected.values()), rejected
     assert first_divergence(local.digests, remote.digests) is None
     assert remote.summary["median_abs_eps"] == local.summary["median_abs_eps"]
     assert remote.summary["box_travel_m"] == local.summary["box_travel_m"]
