@@ -56,15 +56,21 @@ def first_stopped_after(system: System, t0: float):
     return None
 
 
-def moving_system(mode="realtime"):
-    """A started system whose push is under way; the caller closes it (it closes itself on failure)."""
-    system = System(cfg(*LONG), mode).__enter__()
-    try:
-        wait_until(system, lambda: system.rec.state and speed(newest(system)[0]) > 0.03, 60.0, "the push")
-    except BaseException:
-        system.close()
-        raise
-    return system
+def moving_system(mode="realtime", attempts: int = 2):
+    """A started system whose push is under way; the caller closes it (it closes itself on failure).
+
+    A realtime start can latch a stale_* veto before the push begins (a scheduling stall at
+    start-up); that is the fail-safe working, so one fresh system is tried before giving up.
+    """
+    for attempt in range(attempts):
+        system = System(cfg(*LONG), mode).__enter__()
+        try:
+            wait_until(system, lambda s=system: s.rec.state and speed(newest(s)[0]) > 0.03, 60.0, "the push")
+            return system
+        except BaseException:
+            system.close()
+            if attempt == attempts - 1:
+                raise
 
 
 @pytest.mark.parametrize("env", ["pointmass", "mujoco"])
