@@ -34,8 +34,11 @@ def main(
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         with zenoh_config.session(cfg):
-            if secure:  # every sample now passes through here: the hot path's priority (where permitted)
-                tune_process(Config(), "router")
+            # the hot path's priority (where permitted): clients (upaa up's recorder, upaa record, and
+            # every service with --secure) get every sample through here. Measured on 2 cores (upaa up,
+            # realtime): deadline misses 0.5-0.6 % with it, 1.2-3.3 % and a stale veto without.
+            tune_process(Config(), "router")
+            if secure:
                 print(f"router: usrpwd from {security['usrpwd']['dictionary_file']}, access control on")
             print(f"router listening on {ep}", flush=True)
             while not stop.wait(0.5):
