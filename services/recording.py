@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import queue
 import signal
 import sys
 import threading
@@ -69,12 +68,13 @@ class RecordStats:
 
 
 class McapRecorder:
-    """Writes every decodable sample of upaa/<robot_id>/** to an MCAP file, from a writer thread.
+    """Writes every decodable sample of upaa/<robot_id>/** to an MCAP file, in Zenoh's callback.
 
-    Zenoh callbacks only stamp and queue the raw payload; decoding, JSON and compression happen
-    off the receive path. A poller thread asks each service for its status until all have
-    answered; the writer then writes the metadata record (at close at the latest, with whatever
-    answered: a lockstep run at full speed can starve status replies).
+    Writing in the callback (about 20 us a message) keeps nothing queued in this process: a lockstep
+    system, whose publishers block, runs at the pace of its slowest subscriber, and a realtime one,
+    whose publishers drop, loses samples rather than waiting. So close() has nothing left to drain.
+    A poller thread asks each service for its status until all have answered, then writes the
+    metadata record (at close at the latest, with whatever answered).
     """
 
     def __init__(self, path: str | Path, robot_id: str = "r0", endpoint: str = "") -> None:
@@ -86,19 +86,17 @@ class McapRecorder:
         self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE)
         self._writer.start(profile="", library=f"upaa {upaa_version()}")
+        self._lock = threading.Lock()  # the writer: callbacks, the poller's metadata and close()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
-        self._q: queue.Queue[tuple[int, str, bytes] | None] = queue.Queue()
         self._hashes: dict[str, str] = {}
-        self._all_answered = threading.Event()
         self._closing = threading.Event()
+        self._closed = False
         self._metadata_written = False
         self._t0_wall, self._t0_mono = time.time_ns(), time.monotonic_ns()
         self._session: Any = None
         self._handles: list[Any] = []
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
         self._poller: threading.Thread | None = None
 
     def attach(self, session: Any) -> None:
@@ -110,26 +108,18 @@ class McapRecorder:
 
     def _on_sample(self, sample: Any) -> None:
         t = self._t0_wall + (time.monotonic_ns() - self._t0_mono)  # wall clock, never stepping back
-        self._q.put((t, str(sample.key_expr), sample.payload.to_bytes()))
-
-    def _run(self) -> None:
-        while True:
-            try:
-                item = self._q.get(timeout=0.1)
-            except queue.Empty:
-                item = ()
-            if item is None:
-                return
-            if item:
-                self._write(*item)
-            if not self._metadata_written and self._all_answered.is_set():
-                self._write_metadata()
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            if not self._closed:
+                self._write(t, str(sample.key_expr), payload)
 
     def _poll(self) -> None:
         while not self._closing.is_set():
             self._poll_status()
             if set(SERVICES) <= set(self._hashes):
-                self._all_answered.set()
+                with self._lock:
+                    if not self._closed:
+                        self._write_metadata()
                 return
             self._closing.wait(STATUS_POLL_S)
 
@@ -184,7 +174,7 @@ class McapRecorder:
         self._metadata_written = True
 
     def close(self) -> RecordStats:
-        """Stop listening, write what is queued and the metadata, finish the file."""
+        """Stop listening, write the metadata if it is not yet written, finish the file."""
         for handle in self._handles:
             with contextlib.suppress(Exception):
                 handle.undeclare()
@@ -192,14 +182,14 @@ class McapRecorder:
         self._closing.set()
         if self._poller is not None:
             self._poller.join()
-        self._q.put(None)
-        self._thread.join()
-        if not self._metadata_written:
-            if self._session is not None and not self._all_answered.is_set():
-                self._poll_status()
-            self._write_metadata()
-        self._writer.finish()
-        self._file.close()
+        with self._lock:
+            self._closed = True  # a callback already under way has finished; later ones write nothing
+            if not self._metadata_written:
+                if self._session is not None and not set(SERVICES) <= set(self._hashes):
+                    self._poll_status()
+                self._write_metadata()
+            self._writer.finish()
+            self._file.close()
         return self.stats
 
 

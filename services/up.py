@@ -233,6 +233,8 @@ class System:
         self.close()
 
     def start(self) -> None:
+        if self.children:
+            raise UpError("this system has already been started")
         config = self.workdir / "config.toml"
         config.write_text(dump_toml(self.cfg))
         port = self.port or zenoh_config.free_port()
@@ -318,10 +320,9 @@ class System:
         return result
 
     def close(self) -> None:
-        by_name = {c.name: c for c in self.children}
-        for name in (*STOP_ORDER, "router"):
-            if name in by_name:
-                by_name[name].stop()
+        order = (*STOP_ORDER, "router")
+        for child in sorted(self.children, key=lambda c: order.index(c.name)):
+            child.stop()
         if self.session is not None:
             self.session.close()
             self.session = None

@@ -20,13 +20,7 @@ from services.recording import Recording, TruncatedRecordingWarning
 from services.up import System
 from tests.integration import procs
 
-# Skipped until fixed (issue 9): in a fresh venv the `upaa record` child does not finish its file
-# within the stop timeout after a lockstep run (its writer decodes and re-encodes every message on
-# one thread and falls behind the flood), so the module fixture fails and every test errors.
-pytestmark = [
-    pytest.mark.integration,
-    pytest.mark.skip(reason="upaa record stops too slowly after a lockstep flood (issue 9)"),
-]
+pytestmark = pytest.mark.integration
 
 KEYS = Keys("r0")
 TOPICS = {KEYS.state, KEYS.speedj, KEYS.truth, KEYS.telemetry, KEYS.limits, KEYS.p_plus}
@@ -42,8 +36,9 @@ def recorded(tmp_path_factory) -> Iterator[Recorded]:
     """A short lockstep pointmass run of `upaa up` recorded by the `upaa record` CLI in a child process.
 
     The recorder starts once the router is up and before the services (a hook on services.up.spawn),
-    as an operator would: a lockstep run at full speed starves the services' status replies, which
-    the recording's header takes the config hash from, so it asks while they start.
+    so that it holds every message from state(0) on. UPAA_RT_FIFO=realtime, as docs/recording.md
+    advises: lockstep services under SCHED_FIFO, flat out on 2 cores, starve this process's status
+    query and the recorder.
     """
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
     cfg = load_config(overrides=['robot.env="pointmass"', "task.distance=0.1"])
@@ -58,22 +53,25 @@ def recorded(tmp_path_factory) -> Iterator[Recorded]:
             children[0].wait_for_line(r"^upaa record: recording upaa/r0/\*\* ", timeout_s=30)
         return spawn(name, args, workdir)
 
-    mp = pytest.MonkeyPatch()
-    mp.setattr(up, "spawn", spawn_after_recorder)
+    system = System(cfg, "lockstep")
     try:
-        system = System(cfg, "lockstep").__enter__()
-    finally:
-        mp.undo()
-    with system:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(up, "spawn", spawn_after_recorder)
+            mp.setenv("UPAA_RT_FIFO", "realtime")
+            system.start()
         (child,) = children
         try:
             end = system.wait_for_end(timeout_s=120)
-            time.sleep(0.5)  # a few ticks past the end, and every status answered
+            time.sleep(0.5)  # a few ticks past the end
             hash_ = system.status("robot").config_hash
         finally:
-            code = child.stop()  # SIGTERM: the recorder finishes the file
+            code = child.stop(timeout_s=30)  # SIGTERM: the recorder finishes the file
         assert code == 0, child.output()
         states = {k: v for k, v in system.rec.state.items() if k <= end}  # the run proper
+    finally:
+        system.close()
+        for c in children:
+            c.stop()
     summary = json.loads(child.output().splitlines()[-1])
     assert summary["messages"] > 1000 and summary["channels"] == len(TOPICS), summary
     yield Recorded(path, states, hash_)

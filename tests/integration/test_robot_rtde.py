@@ -42,7 +42,7 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
         pytest.skip(f"127.0.0.1:{UR_RTDE_PORT} is taken; ur_rtde cannot use another port")
     sets = ['robot.env="pointmass"', "task.distance=0.5", f"robot.rtde_port={UR_RTDE_PORT}"]
     cfg = load_config(overrides=sets)
-    with System(cfg, "realtime") as system:  # realtime: status replies are answered (lockstep starves them)
+    with System(cfg, "realtime") as system:  # realtime: lockstep's SCHED_FIFO starves status
         deadline = time.monotonic() + 60
         while not system.rec.state and time.monotonic() < deadline:
             system.check_alive()
