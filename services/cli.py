@@ -100,16 +100,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                            users_file=args.users_file, acl_file=args.acl)  # fmt: skip
     from importlib import import_module
 
+    import zenoh
+
     from services.node import Node
 
-    if args.service == "robot-ur":  # the robot service on a real UR10e: robot.env = "ur", always
-        from services.robot.service import main_ur
+    try:
+        if args.service == "robot-ur":  # the robot service on a real UR10e: robot.env = "ur", always
+            from services.robot.service import main_ur
 
-        cfg = load_config(args.config, [*args.sets, 'robot.env="ur"'])
-        return main_ur(cfg, args.connect, args.mode, lowlatency=args.lowlatency)
-    cfg = config_from(args)
-    auth = credentials_from(args, args.service)
-    node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
+            cfg = load_config(args.config, [*args.sets, 'robot.env="ur"'])
+            auth = credentials_from(args, "robot")
+            return main_ur(cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
+        cfg = config_from(args)
+        auth = credentials_from(args, args.service)
+        node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
+    except zenoh.ZError as exc:  # no router there, or it refused the credentials
+        why = "no router there, or it refused the credentials" if auth else "no router there"
+        print(f"upaa run {args.service}: cannot join the router at {args.connect} ({why}: "
+              f"{str(exc).split('!')[0]})", file=sys.stderr)  # fmt: skip
+        return 1
     return import_module(f"services.{args.service}.service").run(node)
 
 

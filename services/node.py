@@ -27,6 +27,10 @@ class DeadlockError(RuntimeError):
     """Lockstep waited longer than its wall-clock deadlock timeout for a message."""
 
 
+class PeersNotReady(TimeoutError):
+    """A peer is missing after the timeout (or the router isolates this node: wrong or no login)."""
+
+
 class Arrival(NamedTuple):
     msg: Any
     t: float  # time.monotonic() at arrival [s]
@@ -210,7 +214,7 @@ class Node:
                     self.lifecycle = max(self.lifecycle, Lifecycle.READY)
                     return
             if time.monotonic() > deadline:
-                raise TimeoutError(
+                raise PeersNotReady(
                     f"{self.service}: peers not ready after {timeout_s:.0f} s: {sorted(missing)}"
                 )
             time.sleep(0.05)
@@ -280,6 +284,9 @@ def run_service(node: Node, body: Callable[[], None]) -> int:
     except DeadlockError as exc:
         log.error("%s: lockstep deadlock: %s", node.service, exc)
         return 3
+    except PeersNotReady as exc:
+        log.error("%s", exc)
+        return 1
     except InterruptedError:
         return 0
     finally:

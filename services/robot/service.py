@@ -15,6 +15,7 @@ import time
 from common.config import Config
 from common.messages import Stop, Truth, Veto
 from common.types import Lifecycle, Limits, RobotState, SpeedJ
+from common.zenoh_security import Credentials
 from services.node import Arrival, DeadlockError, Mailbox, Node, run_service
 from services.realtime import Deadline, GcPacer, LatencyLog, tune_process
 from services.robot.backends import Robot, make_robot
@@ -213,9 +214,11 @@ def run(node: Node, robot: Robot | None = None) -> int:
     return run_service(node, body)
 
 
-def main_ur(cfg: Config, endpoint: str, mode: str = "realtime", lowlatency: bool = False) -> int:
+def main_ur(cfg: Config, endpoint: str, mode: str = "realtime", lowlatency: bool = False,
+            auth: Credentials | None = None) -> int:  # fmt: skip
     """`upaa run robot-ur`: connect the UR first (a one-line error, quickly, if it is unreachable), then
-    join the system as the robot service. 1: the UR is unreachable or was lost; 2: a bad setting."""
+    join the system as the robot service (auth: secure mode, as services.node.Node takes it).
+    1: the UR is unreachable or was lost; 2: a bad setting. A router that refuses raises zenoh.ZError."""
     from services.robot.ur_adapter import UrConnectionError
 
     def fail(code: int, text: str) -> int:
@@ -229,7 +232,7 @@ def main_ur(cfg: Config, endpoint: str, mode: str = "realtime", lowlatency: bool
     except UrConnectionError as exc:
         return fail(1, str(exc))
     try:
-        node = Node("robot", cfg, endpoint, mode, lowlatency=lowlatency)
+        node = Node("robot", cfg, endpoint, mode, lowlatency=lowlatency, auth=auth)
     except BaseException:
         robot.close()
         raise

@@ -82,6 +82,42 @@ def test_status_healthcheck_needs_credentials(secure_router):
     assert done.returncode == 1 and "credentials" in done.stderr
 
 
+def test_a_service_the_router_refuses_exits_with_one_line(secure_router):
+    done = upaa("run", "controller", "--connect", secure_router, "--mode", "realtime", "--secure",
+                "--password-file", str(procs.REPO / "deploy" / "secrets" / "robot.password"))  # fmt: skip
+    assert done.returncode == 1, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"upaa run controller: cannot join the router at {secure_router} (")
+
+
+def robot_ur(endpoint: str, *args: str) -> procs.Child:
+    """upaa run robot-ur over the fake ur_rtde, against the router at endpoint."""
+    return procs.start_module("tests.integration.fake_ur_robot", "run", "robot-ur", "--connect", endpoint,
+                              "--set", 'robot.ur_host="127.0.0.1"', *args)  # fmt: skip
+
+
+def test_robot_ur_joins_a_secure_router_as_the_robot_and_only_with_its_credentials(secure_router):
+    child = robot_ur(secure_router, "--secure")
+    try:
+        s = client(secure_router, "observer")
+        try:
+            procs.wait_for_token(s, "upaa/r0/@alive/robot", timeout_s=30)
+        finally:
+            s.close()
+        assert child.popen.poll() is None, child.output()
+    finally:
+        child.stop()
+    not_its_own = str(procs.REPO / "deploy" / "secrets" / "controller.password")
+    refused = robot_ur(secure_router, "--secure", "--password-file", not_its_own)
+    try:
+        code = refused.popen.wait(60)
+    finally:
+        refused.stop()
+    assert code == 1, refused.output()
+    last = refused.output().strip().splitlines()[-1]
+    assert last.startswith("upaa run robot-ur: cannot join the router"), refused.output()
+
+
 def test_a_peer_without_credentials_is_isolated(secure_router):
     witness = Witness(secure_router, "upaa/**")
     try:

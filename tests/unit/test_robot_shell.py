@@ -21,8 +21,8 @@ from services.node import Arrival
 from services.robot import backends
 from services.robot.backends import Robot, make_robot
 from services.robot.service import RobotShell
-from services.robot.ur_adapter import N_JOINTS, UrAdapter
-from tests.unit.test_ur_adapter import QD, FakeControl, FakeReceive
+from services.robot.ur_adapter import N_JOINTS
+from tests.unit.test_ur_adapter import QD, FakeControl, FakeReceive, fake_ur
 
 CONTROLLER = "controller-zid"
 
@@ -53,16 +53,7 @@ class FakeNode:
 
 
 def ur_robot(cfg) -> tuple[Robot, FakeControl, FakeReceive]:
-    control, receive = FakeControl(), FakeReceive()
-    adapter = UrAdapter(control, receive, cfg)
-    # ur_rtde's receive thread lands a new packet every 2 ms; here one per kick of the watchdog
-    kick = control.kickWatchdog
-
-    def kick_and_advance():
-        receive.advance()
-        return kick()
-
-    control.kickWatchdog = kick_and_advance
+    adapter, control, receive = fake_ur(cfg)
     return Robot(adapter, N_JOINTS, None, False, adapter.close), control, receive
 
 

@@ -115,6 +115,20 @@ class FakeControl:
         return [c for c in self.calls if c[0] == name]
 
 
+def fake_ur(cfg) -> tuple[UrAdapter, FakeControl, FakeReceive]:
+    """An adapter over the fakes whose receive side lands a new packet on every watchdog kick,
+    as ur_rtde's receive thread does every 2 ms."""
+    control, receive = FakeControl(), FakeReceive()
+    kick = control.kickWatchdog
+
+    def kick_and_advance():
+        receive.advance()
+        return kick()
+
+    control.kickWatchdog = kick_and_advance
+    return UrAdapter(control, receive, cfg), control, receive
+
+
 @pytest.fixture
 def ur() -> tuple[UrAdapter, FakeControl, FakeReceive]:
     control, receive = FakeControl(), FakeReceive()
