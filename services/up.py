@@ -68,7 +68,7 @@ class Child:
             return ""
 
 
-def _own_group_dies_with_parent() -> None:
+def own_group_dies_with_parent() -> None:
     """In the child: its own process group, and SIGKILL when the parent goes (even by SIGKILL).
 
     SIGKILL, not SIGTERM: with its orchestrator gone, a graceful close can hang on a vanished
@@ -92,7 +92,7 @@ def spawn(name: str, args: list[str], workdir: Path) -> Child:
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         env=env,
-        preexec_fn=_own_group_dies_with_parent,
+        preexec_fn=own_group_dies_with_parent,
     )
     return Child(name, proc, log_path)
 

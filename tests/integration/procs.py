@@ -14,6 +14,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from services.up import own_group_dies_with_parent
+
 REPO = Path(__file__).resolve().parents[2]
 _LIVE: set[Child] = set()
 
@@ -34,9 +36,9 @@ class Child:
             stderr=subprocess.STDOUT,
             text=True,
             bufsize=1,
-            start_new_session=True,
+            preexec_fn=own_group_dies_with_parent,  # even a SIGKILLed pytest leaves no child behind
         )
-        self.pgid = self.popen.pid  # start_new_session makes it the group leader
+        self.pgid = self.popen.pid  # setsid made it the group leader
         _LIVE.add(self)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()

@@ -14,6 +14,7 @@ from common.types import Limits, RobotState, SpeedJ
 from services import tools
 from services.sim import first_divergence, run_inprocess
 from services.up import System, run_distributed
+from tests.integration import procs
 
 pytestmark = pytest.mark.integration
 
@@ -242,19 +243,47 @@ def running(pid: int) -> bool:
         return False
 
 
-def test_no_child_outlives_a_killed_orchestrator():
-    """SIGKILL of `upaa up` itself: every child gets SIGKILL from the kernel (PR_SET_PDEATHSIG)."""
+def pids_of_a_killed_parent(script: str) -> list[int]:
+    """Run script in a child Python that prints its children's PIDs and then SIGKILLs itself."""
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-c", ORPHAN_SCRIPT], capture_output=True, text=True, timeout=120)
-    pids = [int(p) for p in out.stdout.split()]
-    assert len(pids) == 5, out.stderr[-2000:]
-    deadline = time.monotonic() + 15.0
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                         cwd=str(procs.REPO))  # fmt: skip
+    return [int(p) for p in out.stdout.split()] or pytest.fail(out.stderr[-2000:])
+
+
+def assert_all_die(pids: list[int], timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
     alive = pids
     while alive and time.monotonic() < deadline:
         time.sleep(0.2)
         alive = [p for p in pids if running(p)]
     for p in alive:  # never leave them behind, even when failing
         os.kill(p, signal.SIGKILL)
-    assert not alive, f"children still running after the orchestrator died: {alive}"
+    assert not alive, f"children still running after their parent died: {alive}"
+
+
+def test_no_child_outlives_a_killed_orchestrator():
+    """SIGKILL of `upaa up` itself: every child gets SIGKILL from the kernel (PR_SET_PDEATHSIG)."""
+    pids = pids_of_a_killed_parent(ORPHAN_SCRIPT)
+    assert len(pids) == 5
+    assert_all_die(pids)
+
+
+PROCS_ORPHAN_SCRIPT = """
+import os
+from common import zenoh_config
+from tests.integration import procs
+child = procs.start_module("services.cli", "run", "router", "--port", str(zenoh_config.free_port()))
+child.wait_for_line("router listening", timeout_s=30)
+print(child.pid, flush=True)
+os.kill(os.getpid(), 9)
+"""
+
+
+def test_no_test_child_outlives_a_killed_pytest():
+    """The integration tests' own children (tests/integration/procs.py) die with their parent too."""
+    pids = pids_of_a_killed_parent(PROCS_ORPHAN_SCRIPT)
+    assert len(pids) == 1
+    assert_all_die(pids)
