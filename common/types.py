@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,6 +22,22 @@ RUNTIME_PLAYING = 2
 SAFETY_BIT_NORMAL = 1 << 0
 SAFETY_BIT_PROTECTIVE_STOPPED = 1 << 2
 SAFETY_BIT_STOPPED_DUE_TO_SAFETY = 1 << 10
+
+
+class SafetyCodes(NamedTuple):
+    """The three state fields a UR sets together for its safety condition."""
+
+    safety_mode: int
+    safety_status_bits: int
+    runtime_state: int
+
+
+NORMAL = SafetyCodes(SAFETY_MODE_NORMAL, SAFETY_BIT_NORMAL, RUNTIME_PLAYING)
+PROTECTIVE_STOPPED = SafetyCodes(
+    SAFETY_MODE_PROTECTIVE_STOP,
+    SAFETY_BIT_PROTECTIVE_STOPPED | SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
+    RUNTIME_STOPPED,
+)
 
 
 class Lifecycle(IntEnum):

@@ -155,14 +155,7 @@ class RtdeCore:
 
     def state(self) -> RobotState:
         r: PlantReading = self.reading
-        if self.protective:
-            mode, bits, runtime = (
-                T.SAFETY_MODE_PROTECTIVE_STOP,
-                T.SAFETY_BIT_PROTECTIVE_STOPPED | T.SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
-                T.RUNTIME_STOPPED,
-            )
-        else:
-            mode, bits, runtime = T.SAFETY_MODE_NORMAL, T.SAFETY_BIT_NORMAL, T.RUNTIME_PLAYING
+        mode, bits, runtime = T.PROTECTIVE_STOPPED if self.protective else T.NORMAL
         return RobotState(
             timestamp=self.t,
             seq=self.seq,

@@ -272,9 +272,7 @@ class UrAdapter:
         r = self.reading
         mode, bits, runtime = r.safety_mode, r.safety_status_bits, r.runtime_state
         if self.protective and mode in MOVING_SAFETY_MODES:
-            mode = T.SAFETY_MODE_PROTECTIVE_STOP
-            bits = T.SAFETY_BIT_PROTECTIVE_STOPPED | T.SAFETY_BIT_STOPPED_DUE_TO_SAFETY
-            runtime = T.RUNTIME_STOPPED
+            mode, bits, runtime = T.PROTECTIVE_STOPPED
         return RobotState(
             timestamp=r.timestamp,
             seq=self.seq,
