@@ -31,6 +31,7 @@ class SupervisorShell:
         self.sent: dict[int, Limits] = {}
         self.kills_seen = self.resets_seen = 0
         self.seq = 0
+        self.fallback_since_s = 0.0
 
     def operator(self) -> tuple[bool, bool]:
         """(kill, reset) requests that arrived since the last step."""
@@ -48,8 +49,11 @@ class SupervisorShell:
         if limits.veto and not was:
             self.node.last_error = f"veto {limits.veto_reason} at tick {k}"
             self.put_veto(Veto(k, limits.veto_reason, time.monotonic()))
-        self.node.metrics = {"tank_energy_j": limits.tank_energy_j, "estimator_fallback": float(
-            self.core.estimator_fallback())}  # fmt: skip
+        fallback = self.core.estimator_fallback()
+        if fallback != (self.fallback_since_s > 0.0):  # when it engaged, by this process's monotonic clock
+            self.fallback_since_s = time.monotonic() if fallback else 0.0
+        self.node.metrics = {"tank_energy_j": limits.tank_energy_j, "estimator_fallback": float(fallback),
+                             "estimator_fallback_since_s": self.fallback_since_s}  # fmt: skip
 
     def lockstep_step(self, tel: Telemetry) -> None:
         """Tick k: telemetry(k), state(k) and p_plus(k-1), exactly the in-process inputs."""

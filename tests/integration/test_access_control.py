@@ -136,16 +136,43 @@ def test_a_peer_without_credentials_is_isolated(secure_router):
         witness.close()
 
 
+def settled_secure_system(settle_s: float = 3.0) -> System:
+    """A started secure system that is RUNNING and then held settle_s without a veto, or an error.
+
+    Its start-up can latch a stale_* veto (every message takes two router hops, and the first
+    seconds stall: robot clock periods up to 11 ms were seen): the fail-safe working. The tests
+    need a system that is not vetoed, so a fresh one is tried, three times at most.
+    """
+    reasons = []
+    for _ in range(3):
+        system = System(load_config(overrides=HOLD), "realtime", secure=True).__enter__()
+        try:
+            deadline = time.monotonic() + 120
+            robot = lambda s=system: status_or_none(s, "robot") or {}  # noqa: E731
+            while robot().get("lifecycle") != "RUNNING" or not system.rec.limits:
+                system.check_alive()
+                assert time.monotonic() < deadline, "the secure system never reached RUNNING"
+                time.sleep(0.2)
+            time.sleep(settle_s)
+            veto = system.rec.veto()
+            if veto is None:
+                return system
+            reasons.append(veto.veto_reason)
+        except BaseException:
+            system.close()
+            raise
+        system.close()
+    raise AssertionError(f"every secure start-up was vetoed: {reasons}")
+
+
 @pytest.fixture(scope="module")
 def held():
     """A secure system, RUNNING, its controller holding the robot still (task.speed = 0)."""
-    with System(load_config(overrides=HOLD), "realtime", secure=True) as system:
-        deadline = time.monotonic() + 120
-        while (status_or_none(system, "robot") or {}).get("lifecycle") != "RUNNING" or not system.rec.limits:
-            system.check_alive()
-            assert time.monotonic() < deadline, "the secure system never reached RUNNING"
-            time.sleep(0.2)
+    system = settled_secure_system()
+    try:
         yield system
+    finally:
+        system.close()
 
 
 def status(system: System, service: str) -> dict:
@@ -237,6 +264,17 @@ def _seq(payload: bytes) -> int:
         return -1
 
 
+def send(session: zenoh.Session, key: str, msg: messages.Message) -> None:
+    """Put msg as `upaa kill` and `upaa reset` do (BLOCK, REAL_TIME, express): under load a default
+    put may be dropped on the way, which would pass for a denial."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                    priority=zenoh.Priority.REAL_TIME, express=True)  # fmt: skip
+    try:
+        pub.put(messages.encode(msg))
+    finally:
+        pub.undeclare()
+
+
 def _latched(system: System, since: float) -> bool:
     return any(lim.veto for k, lim in list(system.rec.limits.items()) if k >= since)
 
@@ -247,29 +285,31 @@ def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(h
     sessions = {who: client(held.endpoint, who) for who in ("controller", "observer", "operator")}
     try:
         start = max(held.rec.limits)
-        assert not held.rec.limits[start].veto, "vetoed before the test (an overloaded machine?)"
+        veto = held.rec.veto()
+        assert veto is None, f"vetoed ({veto.veto_reason}) before the test (an overloaded machine?)"
         for who in ("controller", "observer"):
             s = sessions[who]
-            s.put(keys.veto, messages.encode(messages.Veto(0, f"by-{who}", time.monotonic())))
-            s.put(keys.kill, messages.encode(messages.Kill(time.monotonic(), f"by-{who}", "test")))
-            s.put(keys.reset, messages.encode(messages.Reset(time.monotonic(), f"by-{who}")))
+            send(s, keys.veto, messages.Veto(0, f"by-{who}", time.monotonic()))
+            send(s, keys.kill, messages.Kill(time.monotonic(), f"by-{who}", "test"))
+            send(s, keys.reset, messages.Reset(time.monotonic(), f"by-{who}"))
         time.sleep(0.5)
         assert not _latched(held, start), "a veto or kill from the controller or observer took effect"
         assert witness.saw(b"by-controller") == 0 and witness.saw(b"by-observer") == 0
         assert max(robot_speeds_since(held, time.monotonic() - 0.4)) < STILL
         # The operator's kill passes and latches the veto; the controller's reset then does nothing.
-        sessions["operator"].put(
-            keys.kill, messages.encode(messages.Kill(time.monotonic(), "by-operator", "t"))
-        )
-        _wait(lambda: _latched(held, start), 5.0, "the operator's kill to latch a veto")
+        send(sessions["operator"], keys.kill, messages.Kill(time.monotonic(), "by-operator", "t"))
+        try:
+            _wait(lambda: _latched(held, start), 5.0, "the operator's kill to latch a veto")
+        except AssertionError as exc:
+            seen, sup = witness.saw(b"by-operator"), status_or_none(held, "supervisor")
+            raise AssertionError(f"{exc}; limits {start}..{max(held.rec.limits)}, the witness saw the kill "
+                                 f"{seen}x, supervisor status {sup}") from None  # fmt: skip
         assert witness.saw(b"by-operator") == 1
-        sessions["controller"].put(
-            keys.reset, messages.encode(messages.Reset(time.monotonic(), "by-controller"))
-        )
+        send(sessions["controller"], keys.reset, messages.Reset(time.monotonic(), "by-controller"))
         time.sleep(1.0)
         assert held.rec.limits[max(held.rec.limits)].veto, "the controller's reset cleared the veto"
         assert witness.saw(b"by-controller") == 0
-        sessions["operator"].put(keys.reset, messages.encode(messages.Reset(time.monotonic(), "by-operator")))
+        send(sessions["operator"], keys.reset, messages.Reset(time.monotonic(), "by-operator"))
         _wait(lambda: not held.rec.limits[max(held.rec.limits)].veto, 8.0, "the operator's reset")
     finally:
         witness.close()

@@ -145,9 +145,10 @@ def test_losing_the_estimator_engages_the_fallback_within_100_ms():
         t0 = time.monotonic()
         os.killpg(system.child("estimator").proc.pid, signal.SIGKILL)
 
-        def engaged():
+        def engaged():  # when the supervisor engaged it, by its own time.monotonic() (the same clock)
             st = system.status("supervisor", 0.5)
-            return st is not None and st.metrics.get("estimator_fallback") == 1.0 and time.monotonic()
+            return st is not None and st.metrics.get("estimator_fallback") == 1.0 and st.metrics[
+                "estimator_fallback_since_s"]  # fmt: skip
 
         t1 = wait_until(system_without(system, "estimator"), engaged, 2.0, "the estimator fallback")
         assert t1 - t0 <= 0.100, f"fallback after {1e3 * (t1 - t0):.1f} ms"
