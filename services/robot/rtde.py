@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,9 @@ class RtdeCore:
         # 11 ticks depending on when the command came. 20 ms = 10 ticks at 500 Hz.
         self.watchdog_ticks = max(1, math.ceil(cfg.robot.watchdog_ms * 1e-3 / self.dt - 1e-9))
         self.counters = RtdeCounters()
+        # state.timestamp, RTDE's time since the controller started [s]: the simulated time t,
+        # unless a realtime shell sets a clock (then the measured time at each tick)
+        self.clock: Callable[[], float] | None = None
         self.reset()
 
     def reset(self) -> RobotState:
@@ -157,7 +161,7 @@ class RtdeCore:
         r: PlantReading = self.reading
         mode, bits, runtime = T.PROTECTIVE_STOPPED if self.protective else T.NORMAL
         return RobotState(
-            timestamp=self.t,
+            timestamp=self.t if self.clock is None else self.clock(),
             seq=self.seq,
             actual_q=r.q,
             actual_qd=r.qd,

@@ -275,8 +275,14 @@ def send(session: zenoh.Session, key: str, msg: messages.Message) -> None:
         pub.undeclare()
 
 
-def _latched(system: System, since: float) -> bool:
-    return any(lim.veto for k, lim in list(system.rec.limits.items()) if k >= since)
+def supervisor_state(system: System) -> tuple[str, str]:
+    """(lifecycle, last_error) as the supervisor itself reports them: STOPPED while a veto is latched.
+
+    Its status, not the recorder's copy of the limits: on a loaded CI machine the recorder's
+    subscription once fell 8 s behind the supervisor.
+    """
+    st = status_or_none(system, "supervisor") or {}
+    return st.get("lifecycle", ""), st.get("last_error", "")
 
 
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
@@ -284,33 +290,29 @@ def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(h
     witness = Witness(held.endpoint, "upaa/*/supervisor/*")
     sessions = {who: client(held.endpoint, who) for who in ("controller", "observer", "operator")}
     try:
-        start = max(held.rec.limits)
         veto = held.rec.veto()
         assert veto is None, f"vetoed ({veto.veto_reason}) before the test (an overloaded machine?)"
+        assert supervisor_state(held)[0] == "RUNNING"
         for who in ("controller", "observer"):
             s = sessions[who]
             send(s, keys.veto, messages.Veto(0, f"by-{who}", time.monotonic()))
             send(s, keys.kill, messages.Kill(time.monotonic(), f"by-{who}", "test"))
             send(s, keys.reset, messages.Reset(time.monotonic(), f"by-{who}"))
         time.sleep(0.5)
-        assert not _latched(held, start), "a veto or kill from the controller or observer took effect"
+        assert supervisor_state(held)[0] == "RUNNING", "a controller's or observer's veto or kill worked"
         assert witness.saw(b"by-controller") == 0 and witness.saw(b"by-observer") == 0
         assert max(robot_speeds_since(held, time.monotonic() - 0.4)) < STILL
         # The operator's kill passes and latches the veto; the controller's reset then does nothing.
         send(sessions["operator"], keys.kill, messages.Kill(time.monotonic(), "by-operator", "t"))
-        try:
-            _wait(lambda: _latched(held, start), 5.0, "the operator's kill to latch a veto")
-        except AssertionError as exc:
-            seen, sup = witness.saw(b"by-operator"), status_or_none(held, "supervisor")
-            raise AssertionError(f"{exc}; limits {start}..{max(held.rec.limits)}, the witness saw the kill "
-                                 f"{seen}x, supervisor status {sup}") from None  # fmt: skip
+        _wait(lambda: supervisor_state(held)[0] == "STOPPED", 5.0, "the operator's kill to latch a veto")
+        assert supervisor_state(held)[1].startswith("veto kill ")
         assert witness.saw(b"by-operator") == 1
         send(sessions["controller"], keys.reset, messages.Reset(time.monotonic(), "by-controller"))
         time.sleep(1.0)
-        assert held.rec.limits[max(held.rec.limits)].veto, "the controller's reset cleared the veto"
+        assert supervisor_state(held)[0] == "STOPPED", "the controller's reset cleared the veto"
         assert witness.saw(b"by-controller") == 0
         send(sessions["operator"], keys.reset, messages.Reset(time.monotonic(), "by-operator"))
-        _wait(lambda: not held.rec.limits[max(held.rec.limits)].veto, 8.0, "the operator's reset")
+        _wait(lambda: supervisor_state(held)[0] != "STOPPED", 8.0, "the operator's reset")
     finally:
         witness.close()
         for s in sessions.values():

@@ -49,12 +49,30 @@ def newest(system: System) -> tuple[RobotState, float]:
 
 
 def first_stopped_after(system: System, t0: float):
-    """Arrival time of the first state after t0 whose TCP speed is below 1 mm/s."""
-    for k in sorted(system.rec.state_t):
-        t = system.rec.state_t[k]
-        if t > t0 and speed(system.rec.state[k]) < STOPPED:
+    """The robot's own time of the first state it produced after t0 with a TCP speed below 1 mm/s.
+
+    The realtime stand-in stamps state.timestamp from its clock start (status metric
+    clock_start_monotonic_s) at each tick, so the figure does not include the time the state took
+    to reach this process: on a loaded CI machine that was up to seconds.
+    """
+    start = robot_clock_start(system)
+    for k in sorted(system.rec.state):
+        state = system.rec.state[k]
+        t = start + state.timestamp
+        if t > t0 and speed(state) < STOPPED:
             return t
     return None
+
+
+def robot_clock_start(system: System) -> float:
+    if not hasattr(system, "robot_clock_s"):
+        deadline = time.monotonic() + 10.0
+        while not hasattr(system, "robot_clock_s"):
+            st = system.status("robot", 1.0)
+            if st is not None and "clock_start_monotonic_s" in st.metrics:
+                system.robot_clock_s = st.metrics["clock_start_monotonic_s"]
+            assert time.monotonic() < deadline, "the robot never reported its clock start"
+    return system.robot_clock_s
 
 
 def moving_system(mode="realtime", attempts: int = 2):
@@ -67,6 +85,7 @@ def moving_system(mode="realtime", attempts: int = 2):
         system = System(cfg(*LONG), mode).__enter__()
         try:
             wait_until(system, lambda s=system: s.rec.state and speed(newest(s)[0]) > 0.03, 60.0, "the push")
+            robot_clock_start(system)  # asked now, not while a test measures
             return system
         except BaseException:
             system.close()
@@ -103,7 +122,7 @@ def test_kill_stops_the_robot_within_100_ms_and_reset_resumes_only_when_clear():
     try:
         sent = tools.kill(system.endpoint, system.cfg.robot.id, reason="test")
         t0 = sent.message["t_monotonic"]
-        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 2.0, "the robot to stop")
+        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the robot to stop")
         assert t1 - t0 <= 0.100, f"stopped {1e3 * (t1 - t0):.1f} ms after the kill"
         held, _ = newest(system)
         time.sleep(0.5)
@@ -129,7 +148,7 @@ def test_losing_a_process_stops_the_robot(victim, limit_ms):
         t0 = time.monotonic()
         os.killpg(system.child(victim).proc.pid, signal.SIGKILL)
         t1 = wait_until(
-            system_without(system, victim), lambda: first_stopped_after(system, t0), 2.0, "a stop"
+            system_without(system, victim), lambda: first_stopped_after(system, t0), 10.0, "a stop"
         )
         assert t1 - t0 <= budget_s, f"stopped {1e3 * (t1 - t0):.1f} ms after SIGKILL of the {victim}"
         time.sleep(0.5)
