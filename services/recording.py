@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import signal
 import sys
 import threading
@@ -195,8 +196,11 @@ class McapRecorder:
 
 def record(path: str | Path, endpoint: str, robot_id: str = "r0", duration_s: float | None = None,
            stop: threading.Event | None = None, on_start: Callable[[], None] | None = None,
-           ) -> RecordStats:  # fmt: skip
-    """Record until duration_s has passed or stop is set (Ctrl-C in the CLI)."""
+           progress: Callable[[RecordStats, float], None] | None = None) -> RecordStats:  # fmt: skip
+    """Record until duration_s has passed or stop is set (Ctrl-C in the CLI).
+
+    progress, if given, gets the running stats and the seconds recorded, about once a second.
+    """
     from common import zenoh_config
 
     stop = stop or threading.Event()
@@ -206,10 +210,34 @@ def record(path: str | Path, endpoint: str, robot_id: str = "r0", duration_s: fl
             rec.attach(session)
             if on_start is not None:
                 on_start()
-            stop.wait(duration_s)
+            t0 = time.monotonic()
+            end = math.inf if duration_s is None else t0 + duration_s
+            while not stop.wait(min(1.0, max(0.0, end - time.monotonic()))) and time.monotonic() < end:
+                if progress is not None:
+                    progress(rec.stats, time.monotonic() - t0)
         finally:
             stats = rec.close()
     return stats
+
+
+class RecordProgress:
+    """`upaa record`'s live line on stderr: rewritten in place on a terminal, else one every 10 s."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self.next_s = 10.0
+
+    def __call__(self, stats: RecordStats, elapsed_s: float) -> None:
+        if not self.tty and elapsed_s < self.next_s:
+            return
+        self.next_s = elapsed_s + 10.0
+        line = f"upaa record: {stats.messages} messages on {stats.channels} keys ({elapsed_s:.0f} s)"
+        sys.stderr.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            sys.stderr.write("\n")
 
 
 # -- read --------------------------------------------------------------------------------------------
@@ -466,7 +494,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"upaa record: recording {key} from {args.router} to {args.out}", file=sys.stderr, flush=True)
 
     def run() -> int:
-        stats = record(args.out, args.router, args.robot, args.duration, stop, started)
+        progress = RecordProgress()
+        stats = record(args.out, args.router, args.robot, args.duration, stop, started, progress)
+        progress.done()
         print(json.dumps({"path": stats.path, "messages": stats.messages, "channels": stats.channels,
                           "undecodable": stats.undecodable, "config_hash": stats.config_hash}))  # fmt: skip
         return 0

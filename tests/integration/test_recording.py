@@ -292,3 +292,24 @@ def _no_threads_left() -> Iterator[None]:
     time.sleep(0.1)
     left = [t for t in threading.enumerate() if t.ident not in before and t.name.startswith("mcap")]
     assert not left, left
+
+
+def test_record_stops_after_its_duration_and_reports_progress_every_second(router, tmp_path) -> None:
+    seen: list[tuple[int, float]] = []
+    t0 = time.monotonic()
+    stats = recording.record(tmp_path / "idle.mcap", router, duration_s=2.5,
+                             progress=lambda st, s: seen.append((st.messages, s)))  # fmt: skip
+    took = time.monotonic() - t0
+    assert 2.5 <= took < 2.5 + 5.0  # the upper bound only catches a hang (status polls at close)
+    assert [round(s) for _, s in seen] == [1, 2] and stats.messages == 0
+    idle = Recording(tmp_path / "idle.mcap")
+    assert list(idle.messages()) == [] and idle.truncated == ""  # a whole, empty file
+
+
+def test_the_progress_line_off_a_terminal_comes_every_10_s(capsys) -> None:
+    progress = recording.RecordProgress()
+    stats = recording.RecordStats("x.mcap", messages=42, channels=3)
+    for s in (1.0, 5.0, 9.9, 10.0, 15.0, 20.1):
+        progress(stats, s)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["upaa record: 42 messages on 3 keys (10 s)", "upaa record: 42 messages on 3 keys (20 s)"]
