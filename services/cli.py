@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from services.recording import add_parsers as add_recording_parsers
 
-    add_recording_parsers(sub)  # record, replay, plot
+    add_recording_parsers(sub, add_auth_args)  # record, replay, plot
 
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
     from services.bench import add_arguments as add_bench_arguments  # light: bench imports lazily

@@ -196,15 +196,18 @@ class McapRecorder:
 
 def record(path: str | Path, endpoint: str, robot_id: str = "r0", duration_s: float | None = None,
            stop: threading.Event | None = None, on_start: Callable[[], None] | None = None,
-           progress: Callable[[RecordStats, float], None] | None = None) -> RecordStats:  # fmt: skip
+           progress: Callable[[RecordStats, float], None] | None = None, auth: Any = None,
+           ) -> RecordStats:  # fmt: skip
     """Record until duration_s has passed or stop is set (Ctrl-C in the CLI).
 
     progress, if given, gets the running stats and the seconds recorded, about once a second.
+    auth: Credentials for a secure router (the observer may subscribe to everything).
     """
     from common import zenoh_config
 
     stop = stop or threading.Event()
-    with zenoh_config.session(zenoh_config.build("client", connect=[endpoint])) as session:
+    usrpwd = auth.usrpwd() if auth is not None else None
+    with zenoh_config.session(zenoh_config.build("client", connect=[endpoint], usrpwd=usrpwd)) as session:
         rec = McapRecorder(path, robot_id, endpoint)
         try:
             rec.attach(session)
@@ -479,7 +482,8 @@ def _zenoh_errors(command: str, endpoint: str, run: Callable[[], int]) -> int:
         return run()
     except zenoh.ZError as exc:
         reason = str(exc).split("!")[0]
-        print(f"upaa {command}: cannot reach a router at {endpoint} ({reason})", file=sys.stderr)
+        print(f"upaa {command}: cannot join the router at {endpoint} (no router there, or it refused "
+              f"the login: {reason})", file=sys.stderr)  # fmt: skip
         return 1
     except (RecordingError, OSError) as exc:
         print(f"upaa {command}: {exc}", file=sys.stderr)
@@ -494,8 +498,10 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"upaa record: recording {key} from {args.router} to {args.out}", file=sys.stderr, flush=True)
 
     def run() -> int:
-        progress = RecordProgress()
-        stats = record(args.out, args.router, args.robot, args.duration, stop, started, progress)
+        from services.cli import credentials_from
+
+        progress, auth = RecordProgress(), credentials_from(args, "observer")
+        stats = record(args.out, args.router, args.robot, args.duration, stop, started, progress, auth)
         progress.done()
         print(json.dumps({"path": stats.path, "messages": stats.messages, "channels": stats.channels,
                           "undecodable": stats.undecodable, "config_hash": stats.config_hash}))  # fmt: skip
@@ -526,9 +532,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parsers(sub: Any, default_router: str = "tcp/127.0.0.1:7447") -> None:
-    """`upaa record`, `upaa replay` and `upaa plot` (sub: the CLI's subparsers)."""
+def add_parsers(sub: Any, add_auth_args: Callable[[argparse.ArgumentParser, str], None],
+                default_router: str = "tcp/127.0.0.1:7447") -> None:  # fmt: skip
+    """`upaa record`, `upaa replay` and `upaa plot` (sub: the CLI's subparsers; add_auth_args: its
+    --secure/--user/--password-file options)."""
     p = sub.add_parser("record", help="record every upaa/<robot>/** key of a running system to MCAP")
+    add_auth_args(p, "observer")
     p.add_argument("out", metavar="OUT.mcap")
     p.add_argument("--router", default=default_router, help="router endpoint")
     p.add_argument("--robot", default="r0", help="robot id (namespace upaa/<robot>/...)")

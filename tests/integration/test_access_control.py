@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -344,3 +345,15 @@ def _wait(predicate, timeout_s: float, what: str) -> None:
     while not predicate():
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         time.sleep(0.02)
+
+
+def test_upaa_record_logs_in_as_the_observer_and_records_a_secure_system(held, tmp_path):
+    out = tmp_path / "secure.mcap"
+    done = upaa("record", str(out), "--router", held.endpoint, "--secure", "--duration", "1.5")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["messages"] > 500 and summary["channels"] >= 5, summary  # 1.5 s of a 500 Hz system
+    assert summary["config_hash"] == held.cfg.hash()
+    refused = upaa("record", str(tmp_path / "refused.mcap"), "--router", held.endpoint, "--duration", "1")
+    assert refused.returncode == 1
+    assert refused.stderr.strip().startswith(f"upaa record: cannot join the router at {held.endpoint} (")
