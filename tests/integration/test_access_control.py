@@ -22,8 +22,11 @@ from services.up import System
 from tests.integration import procs
 
 pytestmark = pytest.mark.integration
-# Holding still while RUNNING: every speedj the robot obeys would show as motion.
-HOLD = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600"]
+# Holding still while RUNNING: every speedj the robot obeys would show as motion. These tests are
+# about who may do what, not timing: 100 ms staleness limits (20 ms by default) keep a CI machine's
+# scheduling stalls from latching stale_* vetoes, which would mask what is under test.
+HOLD = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600",
+        "supervisor.heartbeat_timeout_ms=100", "robot.watchdog_ms=100"]  # fmt: skip
 STILL = 1e-3  # [m/s]
 
 
