@@ -172,10 +172,9 @@ class RobotShell:
 
     def run_realtime(self) -> None:
         """Absolute 2 ms deadlines; the newest command is applied; a missing one trips the watchdog."""
-        if self.robot.simulated:  # a stamp a test can trust over any observer's delay, as a UR's own
+        if self.robot.simulated:  # the measured time at each tick, as a UR stamps its own
             start_s = time.monotonic()
             self.core.clock = lambda: time.monotonic() - start_s
-            self.node.metrics["clock_start_monotonic_s"] = start_s
         state = self.core.reset()
         pending: SpeedJ | None = None
         taken = self.speedj.count

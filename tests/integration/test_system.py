@@ -49,48 +49,55 @@ def newest(system: System) -> tuple[RobotState, float]:
 
 
 def first_stopped_after(system: System, t0: float):
-    """The robot's own time of the first state it produced after t0 with a TCP speed below 1 mm/s.
+    """An upper bound on the robot's own time of the first state it produced after t0 with a TCP
+    speed below 1 mm/s.
 
-    The realtime stand-in stamps state.timestamp from its clock start (status metric
-    clock_start_monotonic_s) at each tick, so the figure does not include the time the state took
-    to reach this process: on a loaded CI machine that was up to seconds.
+    The realtime stand-in stamps state.timestamp with its measured time since its start, at each
+    tick. Every state arrives after it was made, so its start is at most min(arrival - timestamp),
+    and start + timestamp bounds the tick's time from above, to within the fastest delivery. The
+    figure leaves out how long the stopped state took to reach this process (up to seconds on a
+    loaded CI machine).
     """
-    start = robot_clock_start(system)
-    for k in sorted(system.rec.state):
-        state = system.rec.state[k]
-        t = start + state.timestamp
-        if t > t0 and speed(state) < STOPPED:
+    states, arrivals = dict(system.rec.state), dict(system.rec.state_t)
+    start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
+    for k in sorted(states):
+        t = start + states[k].timestamp
+        if t > t0 and speed(states[k]) < STOPPED:
             return t
     return None
 
 
-def robot_clock_start(system: System) -> float:
-    if not hasattr(system, "robot_clock_s"):
-        deadline = time.monotonic() + 10.0
-        while not hasattr(system, "robot_clock_s"):
-            st = system.status("robot", 1.0)
-            if st is not None and "clock_start_monotonic_s" in st.metrics:
-                system.robot_clock_s = st.metrics["clock_start_monotonic_s"]
-            assert time.monotonic() < deadline, "the robot never reported its clock start"
-    return system.robot_clock_s
+class StaleStart(AssertionError):
+    """A realtime system latched a stale_* veto before the test could begin."""
 
 
-def moving_system(mode="realtime", attempts: int = 2):
+def moving_system(mode="realtime", attempts: int = 3):
     """A started system whose push is under way; the caller closes it (it closes itself on failure).
 
-    A realtime start can latch a stale_* veto before the push begins (a scheduling stall at
-    start-up); that is the fail-safe working, so one fresh system is tried before giving up.
+    A realtime start can latch a stale_* veto before or just as the push begins (a scheduling stall
+    on a loaded 2-core machine): that is the fail-safe working, so a fresh system is tried, up to
+    attempts in all. Any other failure is raised at once.
     """
-    for attempt in range(attempts):
+    reasons = []
+    for _ in range(attempts):
         system = System(cfg(*LONG), mode).__enter__()
         try:
-            wait_until(system, lambda s=system: s.rec.state and speed(newest(s)[0]) > 0.03, 60.0, "the push")
-            robot_clock_start(system)  # asked now, not while a test measures
+            wait_until(system, lambda s=system: pushing_or_stale(s), 60.0, "the push")
             return system
+        except StaleStart as exc:
+            reasons.append(str(exc))
+            system.close()
         except BaseException:
             system.close()
-            if attempt == attempts - 1:
-                raise
+            raise
+    raise AssertionError(f"every realtime start latched a stale veto: {reasons}")
+
+
+def pushing_or_stale(system: System) -> bool:
+    veto = system.rec.veto()
+    if veto is not None and veto.veto_reason.startswith("stale_"):
+        raise StaleStart(veto.veto_reason)
+    return bool(system.rec.state) and speed(newest(system)[0]) > 0.03
 
 
 @pytest.mark.parametrize("env", ["pointmass", "mujoco"])
@@ -108,9 +115,14 @@ def test_lockstep_run_equals_the_inprocess_run(env):
 
 def test_realtime_run_completes_and_reports_its_deadline_misses():
     c = cfg(*POINTMASS, "task.distance=0.3")
-    s = run_distributed(c, "realtime").summary
+    reasons = []
+    for _ in range(3):  # a stale_* veto on a loaded machine is the fail-safe working: try a fresh run
+        s = run_distributed(c, "realtime").summary
+        if not s["veto_reason"].startswith("stale_"):
+            break
+        reasons.append(s["veto_reason"])
     local = run_inprocess(c).summary
-    assert not s["vetoed"] and s["veto_reason"] == "", s
+    assert not s["vetoed"] and s["veto_reason"] == "", (reasons, s)
     # late commands are applied late, so the realtime push differs a little from the lockstep one
     assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03)
     assert 0.0 <= s["deadline_miss_ratio"] <= 1.0
