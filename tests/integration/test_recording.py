@@ -67,7 +67,7 @@ def recorded(tmp_path_factory) -> Iterator[Recorded]:
         finally:
             code = child.stop(timeout_s=30)  # SIGTERM: the recorder finishes the file
         assert code == 0, child.output()
-        states = {k: v for k, v in system.rec.state.items() if k <= end}  # the run proper
+        states = {k: v for k, v in system.rec.state.copy().items() if k <= end}  # the run proper
     finally:
         system.close()
         for c in children:

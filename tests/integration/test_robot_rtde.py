@@ -60,7 +60,7 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
         time.sleep(0.3)
         system.check_alive()
         assert max(system.rec.state) > ticks, "the stand-in stopped after a garbage client"
-        by_ts = {st.timestamp: st for st in system.rec.state.values()}  # the Zenoh state of each tick
+        by_ts = {st.timestamp: st for st in system.rec.state.copy().values()}  # the Zenoh state of each tick
         garbage = None
         for _ in range(20):  # metrics are refreshed every 250 ticks (0.5 s)
             reply = system.status("robot", 1.0)
