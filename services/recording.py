@@ -498,8 +498,11 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"upaa record: recording {key} from {args.router} to {args.out}", file=sys.stderr, flush=True)
 
     def run() -> int:
+        from common.config import Config
         from services.cli import credentials_from
+        from services.realtime import tune_process
 
+        tune_process(Config(), "recorder")  # SCHED_FIFO 10 where permitted: keeps up beside the services
         progress, auth = RecordProgress(), credentials_from(args, "observer")
         stats = record(args.out, args.router, args.robot, args.duration, stop, started, progress, auth)
         progress.done()
