@@ -136,6 +136,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def join_error(endpoint: str, exc: Exception) -> str:
+    """The one-line reason a client or service could not open its session to the router."""
+    reason = str(exc).split("!")[0]  # zenoh appends the Rust source location after "!"
+    return f"cannot join the router at {endpoint} (no router there, or it refused the login: {reason})"
+
+
 def open_session(cfg: zenoh.Config) -> zenoh.Session:
     return zenoh.open(cfg)
 

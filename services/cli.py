@@ -102,6 +102,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import zenoh
 
+    from common import zenoh_config
     from services.node import Node
 
     try:
@@ -114,10 +115,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = config_from(args)
         auth = credentials_from(args, args.service)
         node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
-    except zenoh.ZError as exc:  # no router there, or it refused the credentials
-        why = "no router there, or it refused the credentials" if auth else "no router there"
-        print(f"upaa run {args.service}: cannot join the router at {args.connect} ({why}: "
-              f"{str(exc).split('!')[0]})", file=sys.stderr)  # fmt: skip
+    except zenoh.ZError as exc:
+        print(f"upaa run {args.service}: {zenoh_config.join_error(args.connect, exc)}", file=sys.stderr)
         return 1
     return import_module(f"services.{args.service}.service").run(node)
 

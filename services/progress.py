@@ -19,7 +19,11 @@ class ProgressLine:
             return
         self._last = now
         text = " ".join(f"{name}={value:.3f}" for name, value in fields.items())
-        line = f"{self.label}: tick {k}/{total} {text} ({now - self._start:.0f} s)"
+        self.show(f"tick {k}/{total} {text}", now - self._start)
+
+    def show(self, text: str, elapsed_s: float) -> None:
+        """Write "<label>: <text> (<elapsed> s)" now, in place on a terminal."""
+        line = f"{self.label}: {text} ({elapsed_s:.0f} s)"
         sys.stderr.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         sys.stderr.flush()
 

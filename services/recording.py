@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 
 from common import messages
 from common.keys import SERVICES, Keys
+from services.progress import ProgressLine
 
 MESSAGE_ENCODING = "json"  # Foxglove decodes json messages with a jsonschema schema
 SCHEMA_ENCODING = "jsonschema"
@@ -227,20 +228,15 @@ class RecordProgress:
     """`upaa record`'s live line on stderr: rewritten in place on a terminal, else one every 10 s."""
 
     def __init__(self) -> None:
-        self.tty = sys.stderr.isatty()
+        self.line = ProgressLine("upaa record")
         self.next_s = 10.0
+        self.done = self.line.done
 
     def __call__(self, stats: RecordStats, elapsed_s: float) -> None:
-        if not self.tty and elapsed_s < self.next_s:
+        if not self.line.tty and elapsed_s < self.next_s:
             return
         self.next_s = elapsed_s + 10.0
-        line = f"upaa record: {stats.messages} messages on {stats.channels} keys ({elapsed_s:.0f} s)"
-        sys.stderr.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
-        sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
+        self.line.show(f"{stats.messages} messages on {stats.channels} keys", elapsed_s)
 
 
 # -- read --------------------------------------------------------------------------------------------
@@ -481,9 +477,9 @@ def _zenoh_errors(command: str, endpoint: str, run: Callable[[], int]) -> int:
     try:
         return run()
     except zenoh.ZError as exc:
-        reason = str(exc).split("!")[0]
-        print(f"upaa {command}: cannot join the router at {endpoint} (no router there, or it refused "
-              f"the login: {reason})", file=sys.stderr)  # fmt: skip
+        from common.zenoh_config import join_error
+
+        print(f"upaa {command}: {join_error(endpoint, exc)}", file=sys.stderr)
         return 1
     except (RecordingError, OSError) as exc:
         print(f"upaa {command}: {exc}", file=sys.stderr)

@@ -52,8 +52,9 @@ class SupervisorShell:
         fallback = self.core.estimator_fallback()
         if fallback != (self.fallback_since_s > 0.0):  # when it engaged, by this process's monotonic clock
             self.fallback_since_s = time.monotonic() if fallback else 0.0
-        self.node.metrics = {"tank_energy_j": limits.tank_energy_j, "estimator_fallback": float(fallback),
-                             "estimator_fallback_since_s": self.fallback_since_s}  # fmt: skip
+        m = self.node.metrics  # updated in place: no new dict per tick; status() copies it
+        m["tank_energy_j"], m["estimator_fallback"] = limits.tank_energy_j, float(fallback)
+        m["estimator_fallback_since_s"] = self.fallback_since_s
 
     def lockstep_step(self, tel: Telemetry) -> None:
         """Tick k: telemetry(k), state(k) and p_plus(k-1), exactly the in-process inputs."""
