@@ -74,7 +74,8 @@ class McapRecorder:
 
     Writing in the callback (about 20 us a message) keeps nothing queued in this process: a lockstep
     system, whose publishers block, runs at the pace of its slowest subscriber, and a realtime one,
-    whose publishers drop, loses samples rather than waiting. So close() has nothing left to drain.
+    whose publishers drop, never waits for it (a slow recorder gets samples late or not at all).
+    So close() has nothing left to drain.
     A poller thread asks each service for its status until all have answered, then writes the
     metadata record (at close at the latest, with whatever answered).
     """
