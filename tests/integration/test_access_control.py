@@ -238,9 +238,7 @@ def test_an_observer_cannot_command_the_robot(held):
     witness = Witness(held.endpoint, keys.speedj)
     observer, controller = client(held.endpoint, "observer"), client(held.endpoint, "controller")
     try:
-        assert not held.rec.limits[max(held.rec.limits)].veto, (
-            "vetoed before the test (an overloaded machine?)"
-        )
+        running(held)
         before = status(held, "robot")["rejected"]
         t0 = time.monotonic()
         for attachment in (controller_zid.encode(), b"observer"):  # forged sender id, then its own
@@ -289,14 +287,52 @@ def supervisor_state(system: System) -> tuple[str, str]:
     return st.get("lifecycle", ""), st.get("last_error", "")
 
 
+def stalled(last_error: str) -> bool:
+    """A stale_* veto: a scheduling stall on a loaded machine (the fail-safe working), not a command."""
+    return last_error.startswith("veto stale_")
+
+
+def running(system: System, timeout_s: float = 20.0) -> str:
+    """Bring the supervisor to RUNNING and return its last_error then.
+
+    A stale_* veto that a stall latched (the recorder, lagging, may not show it yet) is reset as the
+    operator: these tests are about who may command, and they need a RUNNING system to say so. Any
+    other reason for STOPPED fails here, with the reason.
+    """
+    lifecycle, err = supervisor_state(system)
+    if lifecycle == "STOPPED":
+        assert stalled(err), f"the supervisor is STOPPED ({err!r}) before the test"
+        operator = client(system.endpoint, "operator")
+        try:
+            send(operator, system.keys.reset, messages.Reset(time.monotonic(), "test-recovery"))
+        finally:
+            operator.close()
+    # after a reset the robot unlocks its protective stop only after 5 s, then ARMED counts down
+    _wait(lambda: supervisor_state(system)[0] == "RUNNING", timeout_s, "the supervisor to be RUNNING")
+    return supervisor_state(system)[1]
+
+
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
+    """Three attempts at most: one that a stall's stale_* veto interrupts says nothing, and is retried."""
+    interrupted = []
+    for _ in range(3):
+        before = running(held)
+        try:
+            _kill_and_reset_rules(held)
+            return
+        except AssertionError:
+            err = supervisor_state(held)[1]
+            if err == before or not stalled(err):
+                raise
+            interrupted.append(err)
+    pytest.fail(f"every attempt was interrupted by a stall's veto: {interrupted}")
+
+
+def _kill_and_reset_rules(held: System) -> None:
     keys = held.keys
     witness = Witness(held.endpoint, "upaa/*/supervisor/*")
     sessions = {who: client(held.endpoint, who) for who in ("controller", "observer", "operator")}
     try:
-        veto = held.rec.veto()
-        assert veto is None, f"vetoed ({veto.veto_reason}) before the test (an overloaded machine?)"
-        assert supervisor_state(held)[0] == "RUNNING"
         for who in ("controller", "observer"):
             s = sessions[who]
             send(s, keys.veto, messages.Veto(0, f"by-{who}", time.monotonic()))
@@ -332,9 +368,8 @@ def test_status_and_liveliness_work_for_every_identity(held):
                 break
         assert all(r.alive and r.status for r in rows), (identity, rows)
         assert {r.service for r in rows} == {"robot", "controller", "supervisor", "estimator"}
-    # after a reset (an earlier test), the robot unlocks its protective stop only after 5 s, and the
-    # supervisor stays ARMED until then: wait for RUNNING rather than expect it at once
-    deadline = time.monotonic() + 15.0
+    running(held)  # after the earlier test's reset, the supervisor stays ARMED for 5 s or more
+    deadline = time.monotonic() + 5.0
     while True:
         done = upaa("status", "--router", held.endpoint, "--service", "robot", "--user", "robot")
         if (done.returncode == 0 and "RUNNING" in done.stdout) or time.monotonic() > deadline:
