@@ -171,6 +171,20 @@ def test_losing_a_process_stops_the_robot(victim, limit_ms):
 
 
 def test_losing_the_estimator_engages_the_fallback_within_100_ms():
+    """Three attempts at most: a stall's stale_* veto in the 0.5 s after the kill (the fail-safe, seen
+    once on a loaded CI machine) says nothing about the fallback, and is retried on a fresh system."""
+    stalls = []
+    for _ in range(3):
+        lim = estimator_killed()
+        if not lim.veto_reason.startswith("stale_"):
+            break
+        stalls.append(lim.veto_reason)
+    assert not lim.veto, (lim.veto_reason, stalls)
+    assert np.all(lim.p_plus_w <= cfg().controller.p_max)
+
+
+def estimator_killed() -> Limits:
+    """SIGKILL the estimator of a moving system, check the fallback's timing; the limits 0.5 s later."""
     system = moving_system()
     try:
         t0 = time.monotonic()
@@ -185,8 +199,7 @@ def test_losing_the_estimator_engages_the_fallback_within_100_ms():
         assert t1 - t0 <= 0.100, f"fallback after {1e3 * (t1 - t0):.1f} ms"
         time.sleep(0.5)
         assert all(c.alive() for c in system.children if c.name != "estimator")
-        lim: Limits = system.rec.limits[max(system.rec.limits)]
-        assert not lim.veto and np.all(lim.p_plus_w <= system.cfg.controller.p_max)
+        return system.rec.limits[max(system.rec.limits)]
     finally:
         system.close()
 

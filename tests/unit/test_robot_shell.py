@@ -65,10 +65,11 @@ def speedj(seq: int) -> Arrival:
     return Arrival(SpeedJ(seq, np.array(QD), 20.0, 0.0), time.monotonic(), CONTROLLER)
 
 
-def drive(shell: RobotShell, lifecycle: Lifecycle, seconds: float) -> None:
-    """Feed fresh limits and a speedj every 4 ms for `seconds`, as the supervisor and controller would."""
-    t_end, k = time.monotonic() + seconds, 0
-    while time.monotonic() < t_end:
+def drive(shell: RobotShell, lifecycle: Lifecycle, seconds: float, until=lambda: True) -> None:
+    """Feed fresh limits and a speedj every 4 ms, as the supervisor and controller would: for `seconds`,
+    then on until `until()` holds (10 s at most; a loaded machine may not schedule the shell's thread)."""
+    t_min, t_max, k = time.monotonic() + seconds, time.monotonic() + 10.0, 0
+    while time.monotonic() < t_min or (not until() and time.monotonic() < t_max):
         shell.limits.put(k, limits(k, lifecycle))
         shell.speedj.put(k, speedj(k))
         k += 1
@@ -97,7 +98,8 @@ def test_ur_shell_publishes_state_and_never_moves_before_armed(ur_shell) -> None
     keys = node.keys
     assert set(node.subscribed) == {keys.speedj, keys.limits, keys.stop, keys.veto}
     assert node.subscribed[keys.speedj][1] == {"n": 6}
-    drive(shell, Lifecycle.READY, 0.15)  # peers ready, not armed: speedj arrive and must be ignored
+    published = lambda: len(node.published.get(keys.state, ())) > 20  # noqa: E731
+    drive(shell, Lifecycle.READY, 0.15, published)  # peers ready, not armed: speedj must be ignored
     states = list(node.published[keys.state])
     assert len(states) > 20 and all(isinstance(s, RobotState) for s in states)
     assert [s.seq for s in states] == list(range(len(states)))
@@ -106,20 +108,28 @@ def test_ur_shell_publishes_state_and_never_moves_before_armed(ur_shell) -> None
     assert keys.truth not in node.published, "a real robot has no ground truth"
     drive(shell, Lifecycle.ARMED, 0.1)  # armed, not running: still no motion
     assert control.named("speedJ") == []
-    drive(shell, Lifecycle.RUNNING, 0.1)
+    drive(shell, Lifecycle.RUNNING, 0.1, lambda: len(control.named("speedJ")) > 5)
     moved = control.named("speedJ")
     assert moved and all(c == ("speedJ", QD, 20.0, 0.0) for c in moved)
     assert shell.controller_zid == CONTROLLER
+    # an accepted speedj is applied at the next tick: give the last one its tick (a stalled thread more)
+    deadline = time.monotonic() + 5.0
+    while shell.counter_metrics()["robot_accepted"] > len(control.named("speedJ")) and (
+        time.monotonic() < deadline
+    ):
+        time.sleep(0.01)
     m = shell.counter_metrics()  # what the status reply carries (refreshed every 250 ticks)
-    assert m["robot_accepted"] == len(moved) and m["robot_ignored"] > 0 and "rtde_clients" not in m
+    assert m["robot_accepted"] == len(control.named("speedJ")) and m["robot_ignored"] > 0
+    assert "rtde_clients" not in m
 
 
 def test_ur_shell_obeys_a_veto_with_a_protective_stop(ur_shell) -> None:
     shell, node, control, receive = ur_shell
-    drive(shell, Lifecycle.RUNNING, 0.1)
+    drive(shell, Lifecycle.RUNNING, 0.1, lambda: bool(control.named("speedJ")))
     assert control.named("speedJ")
     shell.stops.put(0, Arrival(object(), time.monotonic(), "sup"))
-    time.sleep(0.02)
+    stopped = lambda: node.published[node.keys.state][-1].safety_mode == 3  # noqa: E731  PROTECTIVE_STOP
+    drive(shell, Lifecycle.RUNNING, 0.0, stopped)
     control.calls.clear()
     drive(shell, Lifecycle.RUNNING, 0.1)  # commands keep coming: the stop is latched
     assert control.named("speedJ") == []
