@@ -156,8 +156,9 @@ class Recorder:
 
     def veto(self) -> Limits | None:
         """The first limits that carried a veto (its seq is the supervisor's own counter)."""
-        vetoed = [k for k, lim in list(self.limits.items()) if lim.veto]  # a snapshot: callbacks insert
-        return self.limits[min(vetoed)] if vetoed else None
+        limits = self.limits.copy()  # a snapshot in one step (list(items()) may see callbacks insert)
+        vetoed = [k for k, lim in limits.items() if lim.veto]
+        return limits[min(vetoed)] if vetoed else None
 
     def end_tick(self, duration_s: float, n_max: int) -> int | None:
         """The tick where the in-process runner would stop: x_d done, a veto, or the timeout."""

@@ -83,7 +83,7 @@ def test_status_healthcheck_needs_credentials(secure_router):
     wrong = Path(procs.REPO / "deploy" / "secrets" / "robot.password")
     done = upaa("status", "--router", secure_router, "--service", "router", "--user", "observer",
                 "--password-file", str(wrong))  # fmt: skip
-    assert done.returncode == 1 and "credentials" in done.stderr
+    assert done.returncode == 1 and "refused the login" in done.stderr
 
 
 def test_a_service_the_router_refuses_exits_with_one_line(secure_router):
@@ -228,8 +228,9 @@ def speedj_flood(session: zenoh.Session, key: str, n_joints: int, marker: int, a
 
 
 def robot_speeds_since(system: System, t0: float) -> list[float]:
-    return [float(np.linalg.norm(system.rec.state[k].actual_TCP_speed[:3]))
-            for k, t in list(system.rec.state_t.items()) if t > t0]  # fmt: skip
+    states, arrivals = system.rec.state.copy(), system.rec.state_t.copy()  # callbacks keep inserting
+    return [float(np.linalg.norm(states[k].actual_TCP_speed[:3])) for k, t in arrivals.items()
+            if t > t0 and k in states]  # fmt: skip
 
 
 def test_an_observer_cannot_command_the_robot(held):
