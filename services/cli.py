@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from common.config import CONTROLLER_PRESETS, ConfigError, load_config
+from services.cli_auth import add_auth_args, credentials_from
 
 Handler = Callable[[argparse.Namespace], int]
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -39,22 +40,6 @@ def scenario_sets(args: argparse.Namespace) -> list[str]:
     if getattr(args, "env", None):
         sets.append(f'robot.env="{args.env}"')
     return sets
-
-
-def add_auth_args(p: argparse.ArgumentParser, who: str) -> None:
-    """Secure mode: log in to the router with user/password (docs/deployment.md)."""
-    p.add_argument("--secure", action="store_true", help="log in to a secure router (implied by --user)")
-    p.add_argument("--user", help=f"Zenoh identity (default: {who})")
-    p.add_argument("--password-file", help="password on line 1 (default deploy/secrets/USER.password)")
-
-
-def credentials_from(args: argparse.Namespace, default_user: str):
-    """Credentials in secure mode, None otherwise; a password is only ever read from a file."""
-    if not (args.secure or args.user or args.password_file):
-        return None
-    from common.zenoh_security import Credentials
-
-    return Credentials.from_file(args.user or default_user, args.password_file)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -167,12 +152,9 @@ def cmd_tool(args: argparse.Namespace) -> int:
     try:
         return run_tool(tools, args)
     except zenoh.ZError as exc:
-        reason = str(exc).split("!")[0]
-        print(
-            f"upaa {args.command}: cannot reach a router at {args.router} ({reason}); is it running"
-            + (" and are the credentials right?" if credentials_from(args, "observer") else "?"),
-            file=sys.stderr,
-        )
+        from common.zenoh_config import join_error
+
+        print(f"upaa {args.command}: {join_error(args.router, exc)}", file=sys.stderr)
         return 1
 
 
@@ -278,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from services.recording import add_parsers as add_recording_parsers
 
-    add_recording_parsers(sub, add_auth_args)  # record, replay, plot
+    add_recording_parsers(sub)  # record, replay, plot
 
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
     from services.bench import add_arguments as add_bench_arguments  # light: bench imports lazily

@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 
 from common import messages
 from common.keys import SERVICES, Keys
+from services.cli_auth import add_auth_args, credentials_from
 from services.progress import ProgressLine
 
 MESSAGE_ENCODING = "json"  # Foxglove decodes json messages with a jsonschema schema
@@ -496,7 +497,6 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     def run() -> int:
         from common.config import Config
-        from services.cli import credentials_from
         from services.realtime import tune_process
 
         tune_process(Config(), "recorder")  # SCHED_FIFO 10 where permitted: keeps up beside the services
@@ -532,10 +532,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parsers(sub: Any, add_auth_args: Callable[[argparse.ArgumentParser, str], None],
-                default_router: str = "tcp/127.0.0.1:7447") -> None:  # fmt: skip
-    """`upaa record`, `upaa replay` and `upaa plot` (sub: the CLI's subparsers; add_auth_args: its
-    --secure/--user/--password-file options)."""
+def add_parsers(sub: Any, default_router: str = "tcp/127.0.0.1:7447") -> None:
+    """`upaa record`, `upaa replay` and `upaa plot` (sub: the CLI's subparsers)."""
     p = sub.add_parser("record", help="record every upaa/<robot>/** key of a running system to MCAP")
     add_auth_args(p, "observer")
     p.add_argument("out", metavar="OUT.mcap")
