@@ -4,7 +4,7 @@ The machine has other work on it, so absolute times drift: every benchmark runs 
 same invocation (the transport floor beside the loop, numpy beside the controller tick) and reports
 ratios as well as times, with the load average before and after.
 
-    upaa bench [transport|loop|lockstep|core|sim ...] [--out out/bench]   (default: all of them)
+    upaa bench [transport|loop|lockstep|core|sim|host ...] [--out out/bench]   (default: all of them)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
-BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim")
+BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host")
 LOOP_SETS = (  # a long straight push on the point mass: >= 60 s of RUNNING, no veto, no early end
     "task.back_and_forth=false",
     "supervisor.workspace_max=[1.6, 10.0, 1.5]",
@@ -42,6 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pings", type=int, default=5000, help="pings per transport probe (at 500 Hz)")
     p.add_argument("--loop-s", type=float, default=65.0, help="seconds of realtime run per `loop` setting")
     p.add_argument("--loop-env", choices=["pointmass", "mujoco"], default="pointmass")
+    p.add_argument("--host-s", type=float, default=20.0, help="seconds per phase of `host` (idle, busy)")
     p.add_argument(
         "--lowlatency",
         choices=["both", "off", "on"],
@@ -573,12 +574,19 @@ def bench_sim(args: argparse.Namespace) -> dict[str, Any]:
     return {"rows": rows, "details": details}
 
 
+def bench_host(args: argparse.Namespace) -> dict[str, Any]:
+    from services import bench_host  # a module of its own: the machine, not upaa
+
+    return bench_host.run(args)
+
+
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "transport": bench_transport,
     "loop": bench_loop,
     "lockstep": bench_lockstep,
     "core": bench_core,
     "sim": bench_sim,
+    "host": bench_host,
 }
 
 

@@ -1,0 +1,44 @@
+"""`upaa bench` runs and writes what it promises (how fast is for the benchmark to say, not a test)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from services import bench_host
+from tests.integration import procs
+
+pytestmark = pytest.mark.integration
+
+
+def test_bench_writes_json_and_a_table_for_each_benchmark(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "services.cli", "bench", "host", "core", "--host-s", "0.5",
+                           "--ticks", "200", "--out", str(tmp_path)], cwd=procs.REPO, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    for name in ("host", "core"):
+        result = json.loads((tmp_path / f"{name}.json").read_text())
+        assert result["benchmark"] == name and result["machine"]["cores"] >= 1
+        numbers = [r["value"] for r in result["rows"] if isinstance(r["value"], int | float)]
+        assert numbers and all(math.isfinite(v) for v in numbers)
+        table = (tmp_path / f"{name}.md").read_text()
+        assert table.startswith(f"## {name}\n") and "| measure | value |" in table
+        assert len(table.splitlines()) >= 6 + len(result["rows"])
+    host = json.loads((tmp_path / "host.json").read_text())["details"]
+    for phase in ("idle", "busy"):  # 0.5 s of 2 ms periods: about 250, none shorter than a period
+        assert host[phase]["n"] == 250 and host[phase]["period_ms"]["p50"] >= 1.9
+
+
+def test_bench_host_stops_its_busy_loops(monkeypatch):
+    started = []
+    real = bench_host.busy_loops
+    monkeypatch.setattr(bench_host, "busy_loops", lambda n: started.extend(real(n)) or started)
+    args = argparse.Namespace(host_s=0.2, config=None, sets=[])
+    result = bench_host.run(args)
+    assert len(started) >= 1 and all(p.poll() is not None for p in started)
+    assert {r["measure"] for r in result["rows"]} >= {"wake-up period max (every core busy)"}
