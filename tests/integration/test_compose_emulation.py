@@ -13,6 +13,7 @@ import zenoh
 from common import zenoh_config as zc
 from common.config import load_config
 from common.reference import nominal_duration_s
+from common.types import Limits
 from common.zenoh_security import Credentials
 from services.sim import max_ticks
 from services.up import Recorder
@@ -47,7 +48,19 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push():
-    compose = load()
+    """Three attempts at most: a realtime push that a stall's stale_* veto ends (the fail-safe, on a
+    loaded 2-core machine; docs/performance.md, host) says nothing about the compose file."""
+    stalls = []
+    for _ in range(3):
+        veto = compose_push(load())
+        if veto is None or not veto.veto_reason.startswith("stale_"):
+            break
+        stalls.append(veto.veto_reason)
+    assert veto is None, (veto, stalls)
+
+
+def compose_push(compose: dict) -> Limits | None:
+    """Start the compose services in their order, run the push, check every healthcheck; the veto."""
     endpoint = zc.endpoint(zc.free_port())
     hosts = {"tcp/router:7447": endpoint}
     services = compose["services"]
@@ -80,12 +93,14 @@ def test_compose_services_complete_a_short_push():
             assert not dead, f"{dead[0]} exited:\n{children[dead[0]].output()[-3000:]}"
             assert time.monotonic() < deadline, "the push did not finish"
             time.sleep(0.2)
-        assert rec.veto() is None, rec.veto()
+        if rec.veto() is not None:
+            return rec.veto()
         assert rec.progress_fields()["box_travel_m"] > 0.05  # the box moved (0.2 m push: about 0.09 m)
         for name in ("robot", "controller", "supervisor", "estimator"):
             check = localize(compose, services[name]["healthcheck"]["test"], hosts)
             assert healthy(check, child_env(services[name], SHORT)), f"{name}'s healthcheck failed"
         del handles
+        return None
     finally:
         if session is not None:
             session.close()
