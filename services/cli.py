@@ -258,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_auth_args(p, "operator" if name in ("kill", "reset") else "observer")
         p.set_defaults(handler=cmd_tool)
 
-    from services.recording import add_parsers as add_recording_parsers
+    from services.recording.cli import add_parsers as add_recording_parsers
 
     add_recording_parsers(sub)  # record, replay, plot
 

@@ -15,8 +15,9 @@ import pytest
 from common import messages, zenoh_config
 from common.config import load_config
 from common.keys import Keys
-from services import cli, recording, up
-from services.recording import Recording, TruncatedRecordingWarning
+from services import cli, up
+from services.recording import mcap_file, plot, recorder, replay
+from services.recording.mcap_file import Recording, TruncatedRecordingWarning
 from services.up import System
 from tests.integration import procs
 
@@ -91,7 +92,7 @@ def read_all(path: Path):
 
 def test_the_mcap_library_reads_channels_schemas_messages_and_the_header(recorded) -> None:
     header, summary, meta, msgs = read_all(recorded.path)
-    assert header.library == f"upaa {recording.upaa_version()}"
+    assert header.library == f"upaa {mcap_file.upaa_version()}"
     (m,) = [m for m in meta if m.name == "upaa"]
     assert m.metadata["config_hash"] == recorded.config_hash and m.metadata["upaa_version"] == "0.1.0"
     assert m.metadata["services"] == "controller,estimator,robot,supervisor"
@@ -138,7 +139,7 @@ def test_replay_republishes_every_message_in_order_in_the_wire_format(recorded, 
     expected = [(m.key, m.data) for m in Recording(recorded.path).messages()]
     session, got = subscribe_all(router)
     try:
-        stats = recording.replay(recorded.path, router, rate=None)
+        stats = replay.replay(recorded.path, router, rate=None)
         wait_for(lambda: len(got) >= len(expected), 10.0)
     finally:
         session.close()
@@ -159,8 +160,8 @@ def test_replay_keeps_the_recorded_timing_or_goes_faster(recorded, router) -> No
     cut = recorded.path.parent / "first-300ms.mcap"
     _rewrite(recorded.path, cut, len(window))
     span = (window[-1].log_time_ns - window[0].log_time_ns) * 1e-9
-    slow = recording.replay(cut, router, rate=1.0)
-    fast = recording.replay(cut, router, rate=4.0)
+    slow = replay.replay(cut, router, rate=1.0)
+    fast = replay.replay(cut, router, rate=4.0)
     assert slow.messages == fast.messages == len(window)
     # paced on the recorded log times: never early (the upper bounds only catch a hang: CI may be loaded)
     assert span - 0.02 <= slow.duration_s <= span + 10.0
@@ -200,7 +201,7 @@ def test_upaa_echo_decodes_the_replayed_messages(recorded, router) -> None:
             assert pub.matching_status.matching, echo.output()
         finally:
             probe.close()
-        recording.replay(recorded.path, router, rate=None)
+        replay.replay(recorded.path, router, rate=None)
         echo.popen.wait(20)
     finally:
         echo.stop()
@@ -222,7 +223,7 @@ def test_a_truncated_recording_replays_up_to_the_cut_with_a_warning(recorded, ro
     session, got = subscribe_all(router)
     try:
         with pytest.warns(TruncatedRecordingWarning):
-            stats = recording.replay(cut, router, rate=None)
+            stats = replay.replay(cut, router, rate=None)
         wait_for(lambda: len(got) >= len(part), 10.0)
     finally:
         session.close()
@@ -246,8 +247,8 @@ def test_replay_refuses_a_router_with_a_live_system(recorded) -> None:
             procs.wait_for_token(s, KEYS.alive("robot"), timeout_s=60)
         finally:
             s.close()
-        with pytest.raises(recording.RecordingError, match="alive"):
-            recording.replay(recorded.path, system.endpoint, rate=None)
+        with pytest.raises(mcap_file.RecordingError, match="alive"):
+            replay.replay(recorded.path, system.endpoint, rate=None)
 
 
 def test_plot_draws_fig3_from_the_recording(recorded, tmp_path, monkeypatch) -> None:
@@ -268,7 +269,7 @@ def test_plot_draws_fig3_from_the_recording(recorded, tmp_path, monkeypatch) -> 
     assert [a[0] for a in axes] == ["run: pose along Y", "run: requested power", "run: valve gain"]
     assert [a[1] for a in axes] == ["position [m]", "power [W]", r"$\gamma$ [-]"]
     assert axes[2][2] == "task time [s]"
-    data, axis, _ = recording.load_series(recorded.path)
+    data, axis, _ = plot.load_series(recorded.path)
     assert axis == 1 and data["running"].any()
     assert np.isfinite(data["box"]).all() and np.all(np.diff(data["t"]) > 0)
     assert len(data["t"]) >= len(recorded.states)  # every recorded tick, the run and past its end
@@ -297,7 +298,7 @@ def _no_threads_left() -> Iterator[None]:
 def test_record_stops_after_its_duration_and_reports_progress_every_second(router, tmp_path) -> None:
     seen: list[tuple[int, float]] = []
     t0 = time.monotonic()
-    stats = recording.record(tmp_path / "idle.mcap", router, duration_s=2.5,
+    stats = recorder.record(tmp_path / "idle.mcap", router, duration_s=2.5,
                              progress=lambda st, s: seen.append((st.messages, s)))  # fmt: skip
     took = time.monotonic() - t0
     assert 2.5 <= took < 2.5 + 5.0  # the upper bound only catches a hang (status polls at close)
@@ -307,8 +308,8 @@ def test_record_stops_after_its_duration_and_reports_progress_every_second(route
 
 
 def test_the_progress_line_off_a_terminal_comes_every_10_s(capsys) -> None:
-    progress = recording.RecordProgress()
-    stats = recording.RecordStats("x.mcap", messages=42, channels=3)
+    progress = recorder.RecordProgress()
+    stats = recorder.RecordStats("x.mcap", messages=42, channels=3)
     for s in (1.0, 5.0, 9.9, 10.0, 15.0, 20.1):
         progress(stats, s)
     lines = capsys.readouterr().err.splitlines()
