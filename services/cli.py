@@ -187,7 +187,7 @@ def run_tool(tools, args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from services.bench import run_benchmarks
+    from services.bench.runner import run_benchmarks
 
     return run_benchmarks(args.which, Path(args.out), args)
 
@@ -263,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_recording_parsers(sub)  # record, replay, plot
 
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
-    from services.bench import add_arguments as add_bench_arguments  # light: bench imports lazily
+    from services.bench.runner import add_arguments as add_bench_arguments  # light: imports lazily
 
     add_bench_arguments(p)  # which (transport loop lockstep core sim; default all), --out, ...
     add_config_args(p)

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from services import bench_host
+from services.bench import host as bench_host
 from tests.integration import procs
 
 pytestmark = pytest.mark.integration

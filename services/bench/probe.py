@@ -5,8 +5,8 @@ other through the router and then talks to it directly) and publish with the ser
 ping side paces ~200 B payloads on absolute 2 ms deadlines; each payload carries the sender's
 CLOCK_MONOTONIC (shared by every process on the machine), so one-way times are exact.
 
-    python -m services.bench_probe echo --connect tcp/127.0.0.1:PORT [--lowlatency]
-    python -m services.bench_probe ping --connect tcp/127.0.0.1:PORT --n 5000 --out FILE.json
+    python -m services.bench.probe echo --connect tcp/127.0.0.1:PORT [--lowlatency]
+    python -m services.bench.probe ping --connect tcp/127.0.0.1:PORT --n 5000 --out FILE.json
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ def ping(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.bench_probe", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m services.bench.probe", description=__doc__)
     parser.add_argument("role", choices=["ping", "echo"])
     parser.add_argument("--connect", required=True)
     parser.add_argument("--lowlatency", action="store_true")

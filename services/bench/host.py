@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from services.bench import row
+from services.bench.stats import row
 
 PERIOD_S = 0.002  # the 500 Hz tick
 LATE_MS = (5.0, 10.0)  # wake-up periods counted as stalls

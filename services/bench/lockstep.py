@@ -1,0 +1,29 @@
+"""`upaa bench lockstep`: the distributed lockstep run's real-time factor."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from services.bench.stats import row
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from common.config import load_config
+    from services.up import System
+
+    rows, details = [], {}
+    for env in ("pointmass", "mujoco"):
+        cfg = load_config(args.config, [f'robot.env="{env}"', "task.distance=0.8", *args.sets])
+        with System(cfg, "lockstep") as system:
+            end = system.wait_for_end()
+            times = [system.rec.state_t[k] for k in sorted(system.rec.state_t) if k <= end]
+        ticks = len(times) - 1
+        wall = times[-1] - times[0]
+        rtf = ticks * cfg.robot.dt_s / wall
+        rows.append(row(f"lockstep real-time factor ({env})", rtf, ">= 1 (aim 2)", rtf >= 1.0, "x"))
+        rows.append(
+            row(f"lockstep ticks per second ({env})", ticks / wall, ">= 500", ticks / wall >= 500, "1/s")
+        )
+        details[env] = {"ticks": ticks, "wall_s": wall, "rtf": rtf}
+    return {"rows": rows, "details": details}

@@ -1,0 +1,245 @@
+"""`upaa bench loop`: a realtime distributed run's end-to-end latency beside the transport floor."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from services.bench.stats import cpu_seconds, load, row
+from services.bench.transport import settings, tag, transport_probe
+
+LOOP_SETS = (  # a long straight push on the point mass: >= 60 s of RUNNING, no veto, no early end
+    "task.back_and_forth=false",
+    "supervisor.workspace_max=[1.6, 10.0, 1.5]",
+    "tank.initial_j=300",
+    "tank.t_max_j=400",
+)
+
+
+def loop_config(args: argparse.Namespace):
+    from common.config import load_config
+
+    speed = 0.1
+    sets = [f'robot.env="{args.loop_env}"', *LOOP_SETS, f"task.speed={speed}"]
+    if args.loop_env == "pointmass":
+        sets.append(f"task.distance={speed * args.loop_s:.3f}")
+    else:  # the arm reaches less than a metre: back and forth over the table for loop_s
+        sets += ["task.back_and_forth=true", "task.distance=0.4", f"task.duration_s={args.loop_s}"]
+    return load_config(args.config, [*sets, *args.sets])
+
+
+def _low_fifo() -> None:
+    """py-spy itself at SCHED_FIFO 5: above ordinary load, below every service (else it gets no samples)."""
+    with contextlib.suppress(PermissionError, OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+
+
+def pyspy(pid: int, out: Path, seconds: float) -> subprocess.Popen | None:
+    """py-spy (if installed) sampling a process without stopping it, as raw collapsed stacks."""
+    exe = Path(sys.executable).with_name("py-spy")
+    if not exe.exists():
+        return None
+    cmd = [
+        str(exe),
+        "record",
+        "--nonblocking",
+        "-r",
+        "500",
+        "-d",
+        str(int(seconds)),
+        "-f",
+        "raw",
+        "-o",
+        str(out),
+        "-p",
+        str(pid),
+    ]
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=_low_fifo,
+    )
+
+
+HOT = {"controller": "on_state", "robot": "run_realtime"}  # the stacks that are the hot path
+IDLE = ("Deadline.wait", "Event.wait", "Condition.wait")
+
+
+def top_frames(collapsed: Path, within: str = "", n: int = 15) -> list[tuple[str, float]]:
+    """Self time by function, as shares of the samples whose stack passes through `within` (not idle)."""
+    self_count: dict[str, int] = {}
+    total = 0
+    for line in collapsed.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or not count.isdigit() or (within and within not in stack):
+            continue
+        leaf = stack.split(";")[-1]
+        if any(leaf.startswith(idle) for idle in IDLE):
+            continue
+        leaf = leaf.split(" (", 1)[0] + " (" + leaf.rsplit("/", 1)[-1] if "/" in leaf else leaf
+        self_count[leaf] = self_count.get(leaf, 0) + int(count)
+        total += int(count)
+    ranked = sorted(self_count.items(), key=lambda kv: -kv[1])[:n]
+    return [
+        (f"{name} [{total} samples]" if i == 0 else name, round(100.0 * c / max(total, 1), 1))
+        for i, (name, c) in enumerate(ranked)
+    ]
+
+
+def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
+    """One realtime distributed run: the robot's latency figures, the controller's, CPU per process.
+
+    With profile_dir, py-spy samples the controller and the robot for 20 s (the run is then perturbed)."""
+    from services.up import System
+
+    with System(cfg, "realtime", lowlatency) as system:
+        names = ["router", "robot", "controller", "supervisor", "estimator"]
+        pids = {n: system.child(n).proc.pid for n in names}
+        pids["recorder (bench process)"] = os.getpid()
+        first: dict[str, Any] = {}
+
+        spies: dict[str, tuple[subprocess.Popen | None, Path]] = {}
+
+        def progress(k: int, n_max: int, fields: dict[str, float]) -> None:
+            if not first:  # the CPU window opens at the first telemetry
+                first.update(t=time.monotonic(), cpu={n: cpu_seconds(p) for n, p in pids.items()})
+                for name in ("controller", "robot") if profile_dir else ():
+                    out = profile_dir / f"loop_{name}.pyspy.txt"
+                    spies[name] = (pyspy(pids[name], out, 20), out)
+
+        t_start = time.monotonic()
+        end = system.wait_for_end(progress)
+        t1, cpu1 = time.monotonic(), {n: cpu_seconds(p) for n, p in pids.items()}
+        profiles = {}
+        for name, (spy, out) in spies.items():
+            if spy is not None:
+                try:
+                    spy.wait(30)
+                except subprocess.TimeoutExpired:
+                    os.killpg(spy.pid, 9)
+                profiles[name] = top_frames(out, HOT[name]) if out.exists() else []
+        robot, controller = system.status("robot", 3.0), system.status("controller", 3.0)
+        result = system.result(end)
+    wall = t1 - first.get("t", t_start)
+    cpu = {n: 100.0 * (cpu1[n] - first["cpu"][n]) / wall for n in pids} if first else {}
+    m = robot.metrics if robot else {}
+    s = result.summary
+    return {
+        "lowlatency": lowlatency,
+        "robot": m,
+        "controller": controller.metrics if controller else {},
+        "cpu_percent": cpu,
+        "wall_s": wall,
+        "sim_time_s": s["sim_time_s"],
+        "ticks": s["ticks"],
+        "vetoed": bool(s["vetoed"]),
+        "veto_reason": s.get("veto_reason", ""),
+        "deadline_miss_ratio": s["deadline_miss_ratio"],
+        "box_travel_m": s["box_travel_m"],
+        "profiles": profiles,
+    }
+
+
+def loop_run_retrying(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
+    """loop_run, once more if start-up failed with two peers never seeing each other (seen a few times
+    here with Zenoh 1.10.2 peers that start together; reported, not root-caused)."""
+    from services.up import UpError
+
+    try:
+        return loop_run(cfg, lowlatency, profile_dir)
+    except UpError as exc:
+        if "peers not ready" not in str(exc):
+            raise
+        print(f"upaa bench: start-up failed, retrying once: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return loop_run(cfg, lowlatency, profile_dir)
+
+
+def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[dict]:
+    m, c, name = run["robot"], run["controller"], tag(run["lowlatency"])
+    rt_p99 = floor["round_trip"]["p99_us"]
+    hop_p50 = floor["one_hop"]["p50_us"]
+    p50, p99, p999 = (m.get(f"e2e_{q}_us", float("nan")) for q in ("p50", "p99", "p99.9"))
+    ratio = p50 / (2.0 * hop_p50)
+    miss = run["deadline_miss_ratio"]
+    ok_run = run["sim_time_s"] >= min_s and not run["vetoed"]
+    rows = [
+        row(
+            f"loop run length, no veto ({name})",
+            run["sim_time_s"],
+            f">= {min_s:g} s, not vetoed",
+            ok_run,
+            "s",
+        ),
+        row(f"loop e2e p50 ({name})", p50, "", unit="us"),
+        row(
+            f"loop e2e p99 ({name})",
+            p99,
+            f"<= two-hop floor p99 + 500 = {rt_p99 + 500:.0f}",
+            p99 <= rt_p99 + 500,
+            "us",
+        ),
+        row(f"loop e2e p99.9 ({name})", p999, "< 2000", p999 < 2000, "us"),
+        row(f"loop e2e max ({name})", m.get("e2e_max_us", float("nan")), "", unit="us"),
+        row(f"loop deadline miss ratio ({name})", miss, "<= 0.001", miss <= 0.001),
+        row(
+            f"loop e2e p50 / (2 x one-hop p50 = {2 * hop_p50:.0f} us) ({name})", ratio, "<= 1.5", ratio <= 1.5
+        ),
+        row(
+            f"loop two-hop floor p50 / p99, same run ({name})",
+            f"{floor['round_trip']['p50_us']:.0f} / {rt_p99:.0f}",
+            "reference",
+            unit="us",
+        ),
+    ]
+    for q in ("p50", "p99", "max", "std"):
+        rows.append(
+            row(
+                f"robot clock period {q} ({name})",
+                m.get(f"period_{q}_us", float("nan")),
+                "2000 (reference: UR C++ on PREEMPT_RT worst 2400-2800)" if q != "std" else "",
+                unit="us",
+            )
+        )
+    for key, label in (("wait", "zenoh callback -> step start"), ("compute", "step start -> speedj sent")):
+        rows.append(
+            row(
+                f"controller {label} p50 / p99 ({name})",
+                f"{c.get(f'{key}_p50_us', float('nan')):.0f} / {c.get(f'{key}_p99_us', float('nan')):.0f}",
+                "diagnostic",
+                unit="us",
+            )
+        )
+    for proc, pct in run["cpu_percent"].items():
+        rows.append(row(f"CPU {proc} ({name})", pct, "", unit="%"))
+    return rows
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    cfg = loop_config(args)
+    rows, details = [], []
+    for ll in settings(args):
+        floor = transport_probe(ll, args.pings)  # the floor, in this same invocation
+        run = loop_run_retrying(cfg, ll)
+        rows += loop_rows(run, floor, min(60.0, args.loop_s))
+        details.append({"floor": floor, "run": run, "load_after": load()})
+    out = {"rows": rows, "details": {"runs": details, "env": args.loop_env, "loop_s": args.loop_s}}
+    if args.profile:  # a separate, shorter run: sampling perturbs what it measures
+        short = argparse.Namespace(**{**vars(args), "loop_s": 25.0})
+        prof = loop_run_retrying(loop_config(short), False, Path(args.out))
+        out["profile"] = {
+            "note": "py-spy --nonblocking at 250 Hz for 20 s; self-time shares [%]; e2e perturbed",
+            "e2e_p50_us": prof["robot"].get("e2e_p50_us"),
+            **prof["profiles"],
+        }
+        for proc, frames in prof["profiles"].items():
+            for name, share in frames[:10]:
+                out["rows"].append(row(f"profile {proc}: {name}", share, "py-spy self time", unit="%"))
+    return out

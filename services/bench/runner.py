@@ -1,0 +1,82 @@
+"""`upaa bench`'s options, the benchmarks by name, and the JSON and markdown files they write."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from importlib import import_module
+from pathlib import Path
+from typing import Any
+
+from services.bench.stats import load, machine  # light: numpy is imported where it is used
+
+BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host")  # modules of services.bench
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The `upaa bench` options (the CLI adds --config and --set)."""
+    p.add_argument("which", nargs="*", default=[], help=f"any of {', '.join(BENCH_NAMES)} (default: all)")
+    p.add_argument("--out", default="out/bench", help="output folder")
+    p.add_argument("--ticks", type=int, default=20000, help="controller ticks timed by `core`")
+    p.add_argument("--pings", type=int, default=5000, help="pings per transport probe (at 500 Hz)")
+    p.add_argument("--loop-s", type=float, default=65.0, help="seconds of realtime run per `loop` setting")
+    p.add_argument("--loop-env", choices=["pointmass", "mujoco"], default="pointmass")
+    p.add_argument("--host-s", type=float, default=20.0, help="seconds per phase of `host` (idle, busy)")
+    p.add_argument(
+        "--lowlatency",
+        choices=["both", "off", "on"],
+        default="both",
+        help="Zenoh transport settings measured by transport and loop",
+    )
+    p.add_argument(
+        "--profile", action="store_true", help="loop: one more run with py-spy on controller and robot"
+    )
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.0f}"
+    return str(v)
+
+
+def markdown(name: str, result: dict[str, Any]) -> str:
+    mach, lo = result["machine"], result["load"]
+    lines = [
+        f"## {name}",
+        "",
+        f"{mach['cpu']}, {mach['cores_usable']} cores, Linux {mach['kernel']}, Python {mach['python']}, "
+        f"eclipse-zenoh {mach['eclipse-zenoh']}; load average (1, 5, 15 min) before {lo['before']}, "
+        f"after {lo['after']}; {result['wall_s']:.0f} s.",
+        "",
+        "| measure | value | unit | target | met |",
+        "|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        met = {True: "yes", False: "**no**", None: ""}[r["met"]]
+        lines.append(f"| {r['measure']} | {_cell(r['value'])} | {r['unit']} | {r['target']} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_benchmarks(which: list[str], out: Path, args: argparse.Namespace) -> int:
+    which = list(which) or list(BENCH_NAMES)
+    unknown = [w for w in which if w not in BENCH_NAMES]
+    if unknown:
+        raise SystemExit(f"upaa bench: unknown benchmark {unknown[0]!r}; choose from {list(BENCH_NAMES)}")
+    out.mkdir(parents=True, exist_ok=True)
+    mach = machine()
+    for name in which:
+        before, t0 = load(), time.monotonic()
+        body = import_module(f"services.bench.{name}").run(args)
+        result = {
+            "benchmark": name,
+            "machine": mach,
+            "load": {"before": before, "after": load()},
+            "wall_s": time.monotonic() - t0,
+            **body,
+        }
+        (out / f"{name}.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+        table = markdown(name, result)
+        (out / f"{name}.md").write_text(table)
+        print(table, flush=True)
+    return 0
