@@ -27,6 +27,9 @@ class DeadlockError(RuntimeError):
     """Lockstep waited longer than its wall-clock deadlock timeout for a message."""
 
 
+ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+
+
 class PeersNotReady(TimeoutError):
     """A peer is missing after the timeout (or the router isolates this node: wrong or no login)."""
 
@@ -96,7 +99,7 @@ class Node:
         router's access control would not see); otherwise a peer that listens on 127.0.0.1:0."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        self.service, self.cfg, self.mode = service, cfg, mode
+        self.service, self.cfg, self.mode, self.endpoint = service, cfg, mode, endpoint
         self.keys = Keys(cfg.robot.id)
         self.config_hash = cfg.hash()
         zmode, usrpwd = ("client", auth.usrpwd()) if auth else ("peer", None)
@@ -201,8 +204,12 @@ class Node:
 
     def wait_for_peers(self, services: tuple[str, ...], timeout_s: float) -> None:
         """READY: every peer is alive and runs the same configuration as this service."""
-        deadline = time.monotonic() + timeout_s
+        t0 = time.monotonic()
+        deadline, linked = t0 + timeout_s, False
         while not self.stop.is_set():
+            if not linked and time.monotonic() > t0 + ROUTER_WAIT_S:
+                self.require_router()
+                linked = True
             missing = set(services) - self.alive()
             if not missing:
                 hashes = self.peer_hashes(services)
@@ -219,6 +226,17 @@ class Node:
                 )
             time.sleep(0.05)
         raise InterruptedError("stopped while waiting for peers")
+
+    def require_router(self) -> None:
+        """A peer opens even when no router takes its link (none is there, or a secure one refused a
+        peer without credentials); it would then wait the whole peer timeout in isolation."""
+        if list(self.session.info.routers_zid()):
+            return
+        self.last_error = (
+            f"{self.service}: no router at {self.endpoint} took this peer's link in {ROUTER_WAIT_S:.0f} s"
+            " (none runs there, or it is secure: add --secure)"
+        )
+        raise PeersNotReady(self.last_error)
 
     # -- lifetime -----------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:

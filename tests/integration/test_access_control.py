@@ -94,6 +94,15 @@ def test_a_service_the_router_refuses_exits_with_one_line(secure_router):
     assert line.startswith(f"upaa run controller: cannot join the router at {secure_router} (")
 
 
+def test_a_service_without_secure_against_a_secure_router_says_so_and_exits(secure_router):
+    t0 = time.monotonic()
+    done = upaa("run", "estimator", "--connect", secure_router, "--mode", "realtime")
+    assert done.returncode == 1, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert f"no router at {secure_router} took this peer's link" in last and "add --secure" in last
+    assert time.monotonic() - t0 < 40.0  # the router check (10 s), not the peers' 60 s timeout
+
+
 def robot_ur(endpoint: str, *args: str) -> procs.Child:
     """upaa run robot-ur over the fake ur_rtde, against the router at endpoint."""
     return procs.start_module("tests.integration.fake_ur_robot", "run", "robot-ur", "--connect", endpoint,

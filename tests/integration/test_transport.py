@@ -5,6 +5,7 @@ from __future__ import annotations
 import queue
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -192,3 +193,14 @@ def test_tools_against_router(router):
             ks.undeclare()
             token.undeclare()
             q.undeclare()
+
+
+def test_a_service_with_no_router_gives_up_with_one_line():
+    """A peer opens with nothing at its endpoint; the service must not wait out the 60 s peer timeout."""
+    endpoint = zenoh_config.endpoint(zenoh_config.free_port())
+    t0 = time.monotonic()
+    argv = [sys.executable, "-m", "services.cli", "run", "supervisor", "--connect", endpoint]
+    done = subprocess.run(argv, cwd=procs.REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert f"no router at {endpoint} took this peer's link" in done.stderr.strip().splitlines()[-1]
+    assert time.monotonic() - t0 < 40.0
