@@ -291,9 +291,10 @@ def supervisor_state(system: System) -> tuple[str, str]:
     """(lifecycle, last_error) as the supervisor itself reports them: STOPPED while a veto is latched.
 
     Its status, not the recorder's copy of the limits: on a loaded CI machine the recorder's
-    subscription once fell 8 s behind the supervisor.
+    subscription once fell 8 s behind the supervisor. A query a loaded machine leaves unanswered is
+    asked again (status()), so a missed reply never reads as a lifecycle.
     """
-    st = status_or_none(system, "supervisor") or {}
+    st = status(system, "supervisor")
     return st.get("lifecycle", ""), st.get("last_error", "")
 
 
