@@ -195,7 +195,8 @@ def estimator_killed() -> Limits:
             return st is not None and st.metrics.get("estimator_fallback") == 1.0 and st.metrics[
                 "estimator_fallback_since_s"]  # fmt: skip
 
-        t1 = wait_until(system_without(system, "estimator"), engaged, 2.0, "the estimator fallback")
+        # the time is the supervisor's own: a longer wait (status replies can be late) does not change it
+        t1 = wait_until(system_without(system, "estimator"), engaged, 10.0, "the estimator fallback")
         assert t1 - t0 <= 0.100, f"fallback after {1e3 * (t1 - t0):.1f} ms"
         time.sleep(0.5)
         assert all(c.alive() for c in system.children if c.name != "estimator")
