@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -314,3 +316,46 @@ def test_the_progress_line_off_a_terminal_comes_every_10_s(capsys) -> None:
         progress(stats, s)
     lines = capsys.readouterr().err.splitlines()
     assert lines == ["upaa record: 42 messages on 3 keys (10 s)", "upaa record: 42 messages on 3 keys (20 s)"]
+
+
+def test_the_upaa_up_cli_recorded_by_upaa_record_opens_replays_and_plots(router, tmp_path) -> None:
+    """The user's path, every step a CLI process: `upaa up` (realtime), `upaa record` beside it, then
+    the file through the mcap library, `upaa replay` into another router, and `upaa plot`."""
+    out, stalls = tmp_path / "up.mcap", []
+    for _ in range(3):  # a stall's stale_* veto ends `upaa up` early (the fail-safe): run it afresh
+        rec, ended = record_upaa_up(out)
+        if "stale_" not in ended:
+            break
+        stalls.append(ended)
+    assert rec.returncode == 0 and not ended, (rec.stderr, ended, stalls)
+    summary = json.loads(rec.stdout.strip().splitlines()[-1])
+    assert summary["messages"] > 1000 and summary["channels"] == len(TOPICS), summary  # 2 s at 500 Hz
+    header, _, meta, msgs = read_all(out)
+    assert header.library.startswith("upaa ") and len(msgs) == summary["messages"]
+    (m,) = [m for m in meta if m.name == "upaa"]
+    assert m.metadata["config_hash"] == summary["config_hash"] != ""
+    replayed = upaa_cli("replay", str(out), "--router", router, "--rate", "max")
+    assert replayed.returncode == 0, replayed.stderr
+    assert json.loads(replayed.stdout.strip().splitlines()[-1])["messages"] == summary["messages"]
+    plotted = upaa_cli("plot", str(out))
+    assert plotted.returncode == 0, plotted.stderr
+    assert (tmp_path / "up.fig3.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def upaa_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=procs.REPO, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+
+
+def record_upaa_up(out: Path) -> tuple[subprocess.CompletedProcess, str]:
+    """`upaa record` for 2 s of a realtime `upaa up`; with the output of `upaa up` if it ended first."""
+    port = zenoh_config.free_port()
+    system = procs.start_module("services.cli", "up", "--env", "pointmass", "--port", str(port),
+                                "--set", "task.distance=1.0")  # fmt: skip
+    try:
+        system.wait_for_line(r"^upaa up: router on tcp/127\.0\.0\.1:\d+$", timeout_s=120)
+        rec = upaa_cli("record", str(out), "--router", zenoh_config.endpoint(port), "--duration", "2")
+        ended = system.output() if system.popen.poll() is not None else ""
+    finally:
+        system.stop(timeout_s=30)
+    return rec, ended
