@@ -265,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
     from services.bench.runner import add_arguments as add_bench_arguments  # light: imports lazily
 
-    add_bench_arguments(p)  # which (transport loop lockstep core sim; default all), --out, ...
+    add_bench_arguments(p)  # which (transport loop lockstep core sim host; default all), --out, ...
     add_config_args(p)
     p.set_defaults(handler=cmd_bench)
 

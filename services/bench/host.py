@@ -14,7 +14,6 @@ import contextlib
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -44,8 +43,9 @@ def steal_ms() -> float:
 
 
 def wakeups(seconds: float, priority: int = 50) -> Jitter:
-    """This thread at SCHED_FIFO `priority` if permitted, sleeping to absolute 2 ms deadlines."""
-    periods = np.zeros(max(2, int(seconds / PERIOD_S)))
+    """This thread at SCHED_FIFO `priority` if permitted, on the services' own 2 ms Deadline clock."""
+    from services.realtime import Deadline
+
     fifo = False
     old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
     with contextlib.suppress(PermissionError, OSError):
@@ -53,18 +53,13 @@ def wakeups(seconds: float, priority: int = 50) -> Jitter:
         fifo = True
     steal0 = steal_ms()
     try:
-        deadline = last = time.monotonic()
-        for i in range(len(periods)):
-            deadline += PERIOD_S
-            left = deadline - time.monotonic()
-            if left > 0:
-                time.sleep(left)
-            now = time.monotonic()
-            periods[i], last = now - last, now
+        clock = Deadline(PERIOD_S)
+        for _ in range(max(2, int(seconds / PERIOD_S))):
+            clock.wait()
     finally:
         if fifo:
             os.sched_setscheduler(0, old_policy, old_param)
-    return Jitter(1e3 * periods, steal_ms() - steal0, fifo)
+    return Jitter(1e3 * clock.periods.values(), steal_ms() - steal0, fifo)
 
 
 def busy_loops(n: int) -> list[subprocess.Popen]:
