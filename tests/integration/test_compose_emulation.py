@@ -19,6 +19,7 @@ from services.sim import max_ticks
 from services.up import Recorder
 from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
+from tests.integration.stalls import retry_stalls
 
 pytest.importorskip("yaml")
 pytestmark = pytest.mark.integration
@@ -48,15 +49,11 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push():
-    """Three attempts at most: a realtime push that a stall's stale_* veto ends (the fail-safe, on a
-    loaded 2-core machine; docs/performance.md, host) says nothing about the compose file."""
-    stalls = []
-    for _ in range(3):
-        veto = compose_push(load())
-        if veto is None or not veto.veto_reason.startswith("stale_"):
-            break
-        stalls.append(veto.veto_reason)
-    assert veto is None, (veto, stalls)
+    """A realtime push that a stall's stale_* veto ends says nothing about the compose file: it is
+    run afresh (tests/integration/stalls.py)."""
+    veto, stalls = retry_stalls(lambda: compose_push(load()),
+                                lambda v: v is not None and v.veto_reason.startswith("stale_"))  # fmt: skip
+    assert veto is None, (veto, [v.veto_reason for v in stalls])
 
 
 def compose_push(compose: dict) -> Limits | None:

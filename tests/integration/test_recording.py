@@ -22,6 +22,7 @@ from services.recording import mcap_file, plot, recorder, replay
 from services.recording.mcap_file import Recording, TruncatedRecordingWarning
 from services.up import System
 from tests.integration import procs
+from tests.integration.stalls import retry_stalls
 
 pytestmark = pytest.mark.integration
 
@@ -321,17 +322,15 @@ def test_the_progress_line_off_a_terminal_comes_every_10_s(capsys) -> None:
 def test_the_upaa_up_cli_recorded_by_upaa_record_opens_replays_and_plots(router, tmp_path) -> None:
     """The user's path, every step a CLI process: `upaa up` (realtime), `upaa record` beside it, then
     the file through the mcap library, `upaa replay` into another router, and `upaa plot`."""
-    out, stalls = tmp_path / "up.mcap", []
-    for _ in range(3):  # a stall's stale_* veto ends `upaa up` early (the fail-safe): run it afresh
-        rec, ended = record_upaa_up(out)
-        if "stale_" not in ended:
-            break
-        stalls.append(ended)
-    assert rec.returncode == 0 and not ended, (rec.stderr, ended, stalls)
+    out = tmp_path / "up.mcap"  # a stall's stale_* veto ends `upaa up` early: run afresh (stalls.py)
+    (rec, ended), stalls = retry_stalls(lambda: record_upaa_up(out), lambda r: "stale_" in r[1])
+    assert rec.returncode == 0 and not ended, (rec.stderr, ended, [e for _, e in stalls])
     summary = json.loads(rec.stdout.strip().splitlines()[-1])
-    assert summary["messages"] > 1000 and summary["channels"] == len(TOPICS), summary  # 2 s at 500 Hz
+    # 2 s at 500 Hz on every key; a stall's veto in them adds its own key (supervisor/veto)
+    assert summary["messages"] > 1000 and summary["channels"] >= len(TOPICS), summary
     header, _, meta, msgs = read_all(out)
     assert header.library.startswith("upaa ") and len(msgs) == summary["messages"]
+    assert {chan.topic for _, chan, _, _ in msgs} >= TOPICS
     (m,) = [m for m in meta if m.name == "upaa"]
     assert m.metadata["config_hash"] == summary["config_hash"] != ""
     replayed = upaa_cli("replay", str(out), "--router", router, "--rate", "max")

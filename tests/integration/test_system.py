@@ -15,6 +15,7 @@ from services import tools
 from services.sim import first_divergence, run_inprocess
 from services.up import System, run_distributed
 from tests.integration import procs
+from tests.integration.stalls import retry_stalls
 
 pytestmark = pytest.mark.integration
 
@@ -115,14 +116,10 @@ def test_lockstep_run_equals_the_inprocess_run(env):
 
 def test_realtime_run_completes_and_reports_its_deadline_misses():
     c = cfg(*POINTMASS, "task.distance=0.3")
-    reasons = []
-    for _ in range(3):  # a stale_* veto on a loaded machine is the fail-safe working: try a fresh run
-        s = run_distributed(c, "realtime").summary
-        if not s["veto_reason"].startswith("stale_"):
-            break
-        reasons.append(s["veto_reason"])
+    s, stalls = retry_stalls(lambda: run_distributed(c, "realtime").summary,
+                             lambda s: s["veto_reason"].startswith("stale_"))  # fmt: skip
     local = run_inprocess(c).summary
-    assert not s["vetoed"] and s["veto_reason"] == "", (reasons, s)
+    assert not s["vetoed"] and s["veto_reason"] == "", ([x["veto_reason"] for x in stalls], s)
     # late commands are applied late, so the realtime push differs a little from the lockstep one
     assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03)
     assert 0.0 <= s["deadline_miss_ratio"] <= 1.0
@@ -171,15 +168,10 @@ def test_losing_a_process_stops_the_robot(victim, limit_ms):
 
 
 def test_losing_the_estimator_engages_the_fallback_within_100_ms():
-    """Three attempts at most: a stall's stale_* veto in the 0.5 s after the kill (the fail-safe, seen
-    once on a loaded CI machine) says nothing about the fallback, and is retried on a fresh system."""
-    stalls = []
-    for _ in range(3):
-        lim = estimator_killed()
-        if not lim.veto_reason.startswith("stale_"):
-            break
-        stalls.append(lim.veto_reason)
-    assert not lim.veto, (lim.veto_reason, stalls)
+    """A stall's stale_* veto in the 0.5 s after the kill (seen once on a loaded CI machine) says
+    nothing about the fallback: retried on a fresh system (tests/integration/stalls.py)."""
+    lim, stalls = retry_stalls(estimator_killed, lambda lim: lim.veto_reason.startswith("stale_"))
+    assert not lim.veto, (lim.veto_reason, [x.veto_reason for x in stalls])
     assert np.all(lim.p_plus_w <= cfg().controller.p_max)
 
 
