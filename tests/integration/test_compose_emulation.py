@@ -23,7 +23,11 @@ from tests.integration.stalls import retry_stalls
 
 pytest.importorskip("yaml")
 pytestmark = pytest.mark.integration
-SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}  # the test's only additions
+# The test's only additions. It is about the compose file (commands, environment, healthchecks), not
+# timing: 100 ms staleness limits (20 ms by default, which test_system.py tests) keep a busy CI host's
+# stalls from latching stale_* vetoes; one CI run latched three in a row at 20 ms.
+SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2",
+         "UPAA__SUPERVISOR__HEARTBEAT_TIMEOUT_MS": "100", "UPAA__ROBOT__WATCHDOG_MS": "100"}  # fmt: skip
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
 
 

@@ -349,8 +349,10 @@ def upaa_cli(*args: str) -> subprocess.CompletedProcess:
 def record_upaa_up(out: Path) -> tuple[subprocess.CompletedProcess, str]:
     """`upaa record` for 2 s of a realtime `upaa up`; with the output of `upaa up` if it ended first."""
     port = zenoh_config.free_port()
+    # about recording, not timing: 100 ms staleness limits, as in test_access_control.py's HOLD
     system = procs.start_module("services.cli", "up", "--env", "pointmass", "--port", str(port),
-                                "--set", "task.distance=1.0")  # fmt: skip
+                                "--set", "task.distance=1.0", "--set", "supervisor.heartbeat_timeout_ms=100",
+                                "--set", "robot.watchdog_ms=100")  # fmt: skip
     try:
         system.wait_for_line(r"^upaa up: router on tcp/127\.0\.0\.1:\d+$", timeout_s=120)
         rec = upaa_cli("record", str(out), "--router", zenoh_config.endpoint(port), "--duration", "2")
