@@ -1,23 +1,8 @@
 # upaa in containers: `docker compose up`. One image (deploy/Dockerfile) for the router and the four
-# services; the same configuration files as `upaa up --secure` (deploy/config, mounted read-only);
-# credentials from deploy/secrets as compose secrets, never inline. See docs/deployment.md.
-#
-# Always secure: the router checks user/password (transport.auth.usrpwd) and access control (default
-# deny, deploy/config/zenoh-acl.json5); every service is a Zenoh client of the router with its own
-# identity and has no listening socket, so no direct link bypasses the router's ACL.
-#
-# Endpoints: inside compose the router is the host name `router`. The endpoint checker accepts only
-# tcp/127.0.0.1 unless a host name is listed in UPAA_ZENOH_DOCKER_HOSTS (set below, docker only).
-#
-# Restart policies: robot and supervisor "no". A crashed robot or supervisor leaves the robot stopped
-# (watchdog, stale heartbeat, lost liveliness token), which is the safe state, and it must stay there
-# until a person has looked: a restarted supervisor would come back with a full tank and no latched
-# veto (the tank is never refilled and a veto is cleared only by an explicit reset), and a restarted
-# robot would forget its protective stop and the controller it locked at arming. Controller and
-# estimator restart on failure: the robot ignores any controller but the one it locked at arming
-# (its watchdog has already stopped it), and without the estimator the supervisor holds and decays
-# p_plus, never above p_max. The router restarts unless stopped; while it is gone every heartbeat
-# goes stale and the robot stops.
+# services, the same configuration files as `upaa up --secure` (deploy/config, mounted read-only), and
+# credentials from deploy/secrets as compose secrets. Always secure: every service is a client of the
+# router with its own identity. Why each setting (endpoints, restart policies, real-time limits):
+# docs/deployment.md.
 
 x-upaa: &upaa
   image: upaa:dev
@@ -25,8 +10,7 @@ x-upaa: &upaa
     context: .
     dockerfile: deploy/Dockerfile
   init: true
-  # Real-time: SCHED_FIFO for the non-root user comes from the rtprio ulimit; SYS_NICE lets a root
-  # process do the same; memlock for locking memory. Without them the services run, unprioritised.
+  # Real-time limits (docs/deployment.md, "Real-time settings"); without them the services run unprioritised.
   cap_add:
     - SYS_NICE
   ulimits:

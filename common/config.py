@@ -1,4 +1,4 @@
-"""One configuration source: deploy/config TOML, then UPAA__* environment, then --set, validated once."""
+"""One configuration source: the defaults (Config), a TOML file, UPAA__* variables, --set; checked once."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "deploy" / "config" / "upaa.toml"
 ENV_PREFIX = "UPAA__"  # UPAA__TASK__SPEED=0.2 sets task.speed
 AXES = 6  # Table I lists x, y, z, rx, ry, rz; the admittance runs on the first three
 
@@ -27,7 +26,8 @@ def num(lo: float, hi: float, default: float) -> Any:
 
 
 def vec(lo: float, hi: float, default: Sequence[float]) -> Any:
-    return field(default=tuple(default), metadata={"range": (lo, hi), "vector": AXES})
+    """A per-axis vector; floats, as validation makes them, so that the defaults hash the same."""
+    return field(default=tuple(float(v) for v in default), metadata={"range": (lo, hi), "vector": AXES})
 
 
 def choice(default: str, *choices: str) -> Any:
@@ -38,7 +38,7 @@ def choice(default: str, *choices: str) -> Any:
 class RobotConfig:
     id: str = "r0"
     env: str = choice("mujoco", "pointmass", "ur")  # ur: the real UR10e (`upaa run robot-ur`)
-    dt_s: float = num(1e-4, 0.02, 0.002)  # 500 Hz (reference/UR10E.md)
+    dt_s: float = num(1e-4, 0.02, 0.002)  # 500 Hz (docs/ur10e.md, "The control period")
     physics_substep_s: float = num(1e-5, 0.001, 0.0005)
     watchdog_ms: float = num(2.0, 1000.0, 20.0)
     speedj_accel: float = num(0.1, 40.0, 20.0)  # a in speedj [rad/s^2]; ur_rtde allows [0, 40]
@@ -95,7 +95,7 @@ class ControllerConfig:
     eta: float = num(0.0, 1.0, 0.0)  # eq. (16) (Table I)
     beta_c: tuple = vec(0.0, 1e3, (0, 0.4, 0, 0, 0, 0))  # eq. (22) (Table I)
     gamma_c: tuple = vec(0.0, 1e3, (0, 0.33, 0, 0, 0, 0))
-    p_plus_law: str = choice("headroom", "literal")  # see ERRATA.md
+    p_plus_law: str = choice("headroom", "literal")  # docs/paper.md, eq. (22)
     p_band_w: float = num(1e-6, 10.0, 0.1)  # headroom band of the literal->headroom fix [W]
     p_plus_initial: float = num(1e-6, 1e3, 0.4)  # [W] (Sec. VI-A)
     p_min: float = num(1e-6, 1e3, 0.1)  # [W]
@@ -111,7 +111,7 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class TankConfig:
-    initial_j: float = num(0.0, 1e5, 25.0)  # T(0): the 1.57 m push needs 15-20 J (ERRATA.md)
+    initial_j: float = num(0.0, 1e5, 25.0)  # T(0): the 1.57 m push needs 15-20 J (docs/paper.md)
     t_min_j: float = num(0.0, 1e5, 0.5)  # T-
     t_max_j: float = num(0.0, 1e6, 40.0)  # T+
     alpha_band_j: float = num(1e-6, 1e4, 1.0)  # alpha shapes 0 -> 1 over [T-, T- + band]
@@ -278,24 +278,30 @@ def from_tree(tree: Mapping[str, Any]) -> Config:
     return Config(**{name: _build_section(name, classes[name], tree.get(name, {})) for name in classes})
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A configuration file as a tree of sections; ConfigError if it is missing or not TOML."""
+    file = Path(path)
+    try:
+        return tomllib.loads(file.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file {file} does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {file} is not valid TOML: {exc}") from exc
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: Sequence[str] = (),
     environ: Mapping[str, str] | None = None,
     controller: str | None = None,
 ) -> Config:
-    """Merge file, environment, the controller preset and --set KEY=VALUE, in that order.
+    """Merge, in this order: the defaults (Config()), the file at path, the environment, the
+    controller preset and --set KEY=VALUE.
 
     The preset (standard, vaa, upaa) sets controller.adaptation and adapt_p_plus; it applies
     only when a controller is named by the argument, --set controller.kind or the environment.
     """
-    file = Path(path) if path else DEFAULT_CONFIG
-    try:
-        tree: dict[str, Any] = tomllib.loads(file.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"config file {file} does not exist") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {file} is not valid TOML: {exc}") from exc
+    tree: dict[str, Any] = {} if path is None else read_toml(path)
     env = os.environ if environ is None else environ
     for name, text in sorted(env.items()):
         if name.startswith(ENV_PREFIX):

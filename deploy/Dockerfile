@@ -13,7 +13,8 @@ RUN groupadd --system --gid 10001 upaa \
  && useradd --system --uid 10001 --gid upaa --home-dir /home/upaa --create-home --shell /usr/sbin/nologin upaa
 
 WORKDIR /opt/upaa
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
+COPY upaa ./upaa
 COPY common ./common
 COPY services ./services
 RUN pip install . && rm -rf /root/.cache

@@ -6,7 +6,7 @@ import argparse
 import time
 from typing import TYPE_CHECKING, Any
 
-from services.bench.stats import percentiles_us, row, time_calls
+from upaa.services.bench.stats import percentiles_us, row, time_calls
 
 if TYPE_CHECKING:
     import numpy as np
@@ -16,12 +16,13 @@ def controller_tick_times(cfg, ticks: int) -> np.ndarray:
     """The controller step (admittance, valves, adaptation and IK) inside a real closed loop."""
     import numpy as np
 
-    from common.types import Lifecycle
-    from services.sim import initial_limits, make_cores
-    from services.supervisor.core import SupervisorInputs
+    from upaa.common.tick import initial_limits
+    from upaa.common.wire.messages import Lifecycle
+    from upaa.services.runs.inprocess import make_cores
+    from upaa.services.supervisor.core import SupervisorInputs
 
     cores = make_cores(cfg)
-    state, limits, p_prev, pending = cores.robot.reset(), initial_limits(cores.supervisor), None, None
+    state, limits, p_prev, pending = cores.robot.reset(), initial_limits(cfg), None, None
     cores.supervisor.arm()
     times = np.empty(ticks, dtype=np.int64)
     clock, n = time.perf_counter_ns, 0
@@ -40,27 +41,28 @@ def controller_tick_times(cfg, ticks: int) -> np.ndarray:
 
 def wire_times(cfg, n: int) -> dict[str, dict[str, float]]:
     """What the controller process adds around the step: decode state(k), encode speedj and telemetry."""
-    from common import messages
-    from common.types import RobotState
-    from services.sim import initial_limits, make_cores
+    from upaa.common.tick import initial_limits
+    from upaa.common.wire import codec
+    from upaa.common.wire.messages import RobotState
+    from upaa.services.runs.inprocess import make_cores
 
     cores = make_cores(cfg)
     state = cores.robot.reset()
-    out = cores.controller.step(state, initial_limits(cores.supervisor))
-    raw = messages.encode(state)
+    out = cores.controller.step(state, initial_limits(cfg))
+    raw = codec.encode(state)
     return {
         "decode state(k)": percentiles_us(
-            time_calls(lambda: messages.decode(RobotState, raw, n=len(state.actual_q)), n)
+            time_calls(lambda: codec.decode(RobotState, raw, n=len(state.actual_q)), n)
         ),
-        "encode speedj(k)": percentiles_us(time_calls(lambda: messages.encode(out.speedj), n)),
-        "encode telemetry(k)": percentiles_us(time_calls(lambda: messages.encode(out.telemetry), n)),
+        "encode speedj(k)": percentiles_us(time_calls(lambda: codec.encode(out.speedj), n)),
+        "encode telemetry(k)": percentiles_us(time_calls(lambda: codec.encode(out.telemetry), n)),
     }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
 
-    from common.config import load_config
+    from upaa.common.config import load_config
 
     rows, details = [], {}
     a, b = np.ones(3), np.full(3, 2.0)

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from services.bench.stats import row
+from upaa.services.bench.stats import row
 
 PERIOD_S = 0.002  # the 500 Hz tick
 LATE_MS = (5.0, 10.0)  # wake-up periods counted as stalls
@@ -44,7 +44,7 @@ def steal_ms() -> float:
 
 def wakeups(seconds: float, priority: int = 50) -> Jitter:
     """This thread at SCHED_FIFO `priority` if permitted, on the services' own 2 ms Deadline clock."""
-    from services.realtime import Deadline
+    from upaa.services.shell.realtime import Deadline
 
     fifo = False
     old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
@@ -96,7 +96,7 @@ def summary(j: Jitter) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Idle reference, then the same probe beside one busy loop per usable core."""
-    from common.config import load_config
+    from upaa.common.config import load_config
 
     limit_ms = float(load_config(args.config, args.sets).supervisor.heartbeat_timeout_ms)
     idle = wakeups(args.host_s)

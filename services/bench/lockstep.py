@@ -5,19 +5,19 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from services.bench.stats import row
+from upaa.services.bench.stats import row
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    from common.config import load_config
-    from services.up import System
+    from upaa.common.config import load_config
+    from upaa.services.runs.distributed import System
 
     rows, details = [], {}
     for env in ("pointmass", "mujoco"):
         cfg = load_config(args.config, [f'robot.env="{env}"', "task.distance=0.8", *args.sets])
         with System(cfg, "lockstep") as system:
             end = system.wait_for_end()
-            times = [system.rec.state_t[k] for k in sorted(system.rec.state_t) if k <= end]
+            times = [system.collector.state_t[k] for k in sorted(system.collector.state_t) if k <= end]
         ticks = len(times) - 1
         wall = times[-1] - times[0]
         rtf = ticks * cfg.robot.dt_s / wall

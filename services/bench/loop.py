@@ -11,8 +11,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from services.bench.stats import cpu_seconds, load, row
-from services.bench.transport import settings, tag, transport_probe
+from upaa.services.bench.stats import cpu_seconds, load, row
+from upaa.services.bench.transport import settings, tag, transport_probe
 
 LOOP_SETS = (  # a long straight push on the point mass: >= 60 s of RUNNING, no veto, no early end
     "task.back_and_forth=false",
@@ -23,7 +23,7 @@ LOOP_SETS = (  # a long straight push on the point mass: >= 60 s of RUNNING, no 
 
 
 def loop_config(args: argparse.Namespace):
-    from common.config import load_config
+    from upaa.common.config import load_config
 
     speed = 0.1
     sets = [f'robot.env="{args.loop_env}"', *LOOP_SETS, f"task.speed={speed}"]
@@ -98,11 +98,11 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
     """One realtime distributed run: the robot's latency figures, the controller's, CPU per process.
 
     With profile_dir, py-spy samples the controller and the robot for 20 s (the run is then perturbed)."""
-    from services.up import System
+    from upaa.common.wire.keys import SERVICES
+    from upaa.services.runs.distributed import System
 
     with System(cfg, "realtime", lowlatency) as system:
-        names = ["router", "robot", "controller", "supervisor", "estimator"]
-        pids = {n: system.child(n).proc.pid for n in names}
+        pids = {n: system.child(n).proc.pid for n in ("router", *SERVICES)}
         pids["recorder (bench process)"] = os.getpid()
         first: dict[str, Any] = {}
 
@@ -151,7 +151,7 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
 def loop_run_retrying(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
     """loop_run, once more if start-up failed with two peers never seeing each other (seen a few times
     here with Zenoh 1.10.2 peers that start together; reported, not root-caused)."""
-    from services.up import UpError
+    from upaa.services.runs.distributed import UpError
 
     try:
         return loop_run(cfg, lowlatency, profile_dir)

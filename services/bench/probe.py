@@ -1,12 +1,12 @@
 """The transport floor: a ping and an echo process over the project's own Zenoh sessions.
 
-Both ends open their session exactly as a service does (services.node.Node: a peer that meets the
+Both ends open their session exactly as a service does (upaa.services.shell.node.Node: a peer that meets the
 other through the router and then talks to it directly) and publish with the services' QoS. The
 ping side paces ~200 B payloads on absolute 2 ms deadlines; each payload carries the sender's
 CLOCK_MONOTONIC (shared by every process on the machine), so one-way times are exact.
 
-    python -m services.bench.probe echo --connect tcp/127.0.0.1:PORT [--lowlatency]
-    python -m services.bench.probe ping --connect tcp/127.0.0.1:PORT --n 5000 --out FILE.json
+    python -m upaa.services.bench.probe echo --connect tcp/127.0.0.1:PORT [--lowlatency]
+    python -m upaa.services.bench.probe ping --connect tcp/127.0.0.1:PORT --n 5000 --out FILE.json
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import time
 import numpy as np
 import zenoh
 
-from common.config import load_config
-from services.node import Node
-from services.realtime import Deadline, tune_process
+from upaa.common.config import load_config
+from upaa.services.shell.node import Node
+from upaa.services.shell.realtime import Deadline, tune_process
 
 PING_KEY, PONG_KEY = "upaa/bench/ping", "upaa/bench/pong"
 PAYLOAD_B = 200  # about the size of a state(k) message
@@ -33,7 +33,7 @@ WARMUP = 250  # pings answered before measuring (0.5 s)
 
 def _session(args: argparse.Namespace, name: str, service: str) -> Node:
     node = Node(name, load_config(), args.connect, "realtime", lowlatency=args.lowlatency)
-    tune_process(node.cfg, service)  # the hot path's priority, as the services have it
+    tune_process(service)  # the hot path's priority, as the services have it
     return node
 
 
@@ -126,7 +126,7 @@ def ping(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.bench.probe", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m upaa.services.bench.probe", description=__doc__)
     parser.add_argument("role", choices=["ping", "echo"])
     parser.add_argument("--connect", required=True)
     parser.add_argument("--lowlatency", action="store_true")

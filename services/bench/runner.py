@@ -1,4 +1,4 @@
-"""`upaa bench`'s options, the benchmarks by name, and the JSON and markdown files they write."""
+"""The benchmarks by name, and the JSON and markdown files `upaa bench` writes for each."""
 
 from __future__ import annotations
 
@@ -9,29 +9,9 @@ from importlib import import_module
 from pathlib import Path
 from typing import Any
 
-from services.bench.stats import load, machine  # light: numpy is imported where it is used
+from upaa.services.bench.stats import load, machine  # light: numpy is imported where it is used
 
-BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host")  # modules of services.bench
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The `upaa bench` options (the CLI adds --config and --set)."""
-    p.add_argument("which", nargs="*", default=[], help=f"any of {', '.join(BENCH_NAMES)} (default: all)")
-    p.add_argument("--out", default="out/bench", help="output folder")
-    p.add_argument("--ticks", type=int, default=20000, help="controller ticks timed by `core`")
-    p.add_argument("--pings", type=int, default=5000, help="pings per transport probe (at 500 Hz)")
-    p.add_argument("--loop-s", type=float, default=65.0, help="seconds of realtime run per `loop` setting")
-    p.add_argument("--loop-env", choices=["pointmass", "mujoco"], default="pointmass")
-    p.add_argument("--host-s", type=float, default=20.0, help="seconds per phase of `host` (idle, busy)")
-    p.add_argument(
-        "--lowlatency",
-        choices=["both", "off", "on"],
-        default="both",
-        help="Zenoh transport settings measured by transport and loop",
-    )
-    p.add_argument(
-        "--profile", action="store_true", help="loop: one more run with py-spy on controller and robot"
-    )
+BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host")  # modules of upaa.services.bench
 
 
 def _cell(v: Any) -> str:
@@ -67,7 +47,7 @@ def run_benchmarks(which: list[str], out: Path, args: argparse.Namespace) -> int
     mach = machine()
     for name in which:
         before, t0 = load(), time.monotonic()
-        body = import_module(f"services.bench.{name}").run(args)
+        body = import_module(f"upaa.services.bench.{name}").run(args)
         result = {
             "benchmark": name,
             "machine": mach,

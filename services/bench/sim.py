@@ -6,12 +6,12 @@ import argparse
 import time
 from typing import Any
 
-from services.bench.stats import row
+from upaa.services.bench.stats import row
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    from common.config import load_config
-    from services.sim import run_inprocess
+    from upaa.common.config import load_config
+    from upaa.services.runs.inprocess import run_inprocess
 
     rows, details = [], {}
     for env in ("pointmass", "mujoco"):

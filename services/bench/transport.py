@@ -10,22 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from services.bench.stats import percentiles_us, row
-
-
-def _spawn(name: str, module: str, args: list[str], workdir: Path):
-    from services.up import Child
-
-    log_path = workdir / f"{name}.log"
-    log = open(log_path, "w")  # noqa: SIM115 - owned by the child for its lifetime
-    proc = subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    return Child(name, proc, log_path)
+from upaa.services.bench.stats import percentiles_us, row
 
 
 def settings(args: argparse.Namespace) -> list[bool]:
@@ -38,8 +23,8 @@ def tag(lowlatency: bool) -> str:
 
 def transport_probe(lowlatency: bool, pings: int) -> dict[str, Any]:
     """Router + echo + ping processes with the project's sessions; one-hop and round-trip statistics."""
-    from common import zenoh_config
-    from services.up import wait_for_line
+    from upaa.services.runs.children import spawn, wait_for_line
+    from upaa.services.shell import zenoh_config
 
     extra = ["--lowlatency"] if lowlatency else []
     with tempfile.TemporaryDirectory(prefix="upaa-bench-") as tmp:
@@ -47,17 +32,17 @@ def transport_probe(lowlatency: bool, pings: int) -> dict[str, Any]:
         ep = zenoh_config.endpoint(port)
         children = []
         try:
-            children.append(_spawn("router", "services.router", ["--port", str(port), *extra], workdir))
+            children.append(spawn("router", ["run", "router", "--port", str(port), *extra], workdir))
             wait_for_line(children[0], "router listening", 30.0)
             children.append(
-                _spawn("echo", "services.bench.probe", ["echo", "--connect", ep, *extra], workdir)
+                spawn("echo", ["echo", "--connect", ep, *extra], workdir, module="upaa.services.bench.probe")
             )
             wait_for_line(children[1], "echo ready", 30.0)
             out = workdir / "ping.json"
             cmd = [
                 sys.executable,
                 "-m",
-                "services.bench.probe",
+                "upaa.services.bench.probe",
                 "ping",
                 "--connect",
                 ep,

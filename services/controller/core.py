@@ -7,13 +7,13 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from common import adaptation, admittance, damping, sliding, tank, valve, wrench
-from common.config import Config
-from common.ft_filter import FtFilter
-from common.reference import reference_at
-from common.types import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
-
-M_AXES = 3  # the admittance runs on x, y, z; orientation is held by the IK (ERRATA.md)
+from upaa.common.config import Config
+from upaa.common.law import adaptation, admittance, tank, valve, wrench
+from upaa.common.law.ft_filter import FtFilter
+from upaa.common.law.reference import reference_at
+from upaa.common.model import ik, kinematics
+from upaa.common.tick import M_AXES, axes
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
 
 
 class Kinematics(Protocol):
@@ -29,10 +29,6 @@ class IkSolver(Protocol):
 class ControllerOutput(NamedTuple):
     speedj: SpeedJ
     telemetry: Telemetry
-
-
-def axes(values: tuple) -> np.ndarray:
-    return np.asarray(values[:M_AXES], dtype=float)
 
 
 class ControllerCore:
@@ -62,6 +58,12 @@ class ControllerCore:
         self.drawn_j = 0.0
         self.stored_j = 0.0
 
+    @classmethod
+    def for_robot(cls, cfg: Config) -> ControllerCore:
+        """The core with the kinematics and IK of robot.env's robot (pinocchio for the UR10e)."""
+        kin = kinematics.for_env(cfg.robot.env)
+        return cls(cfg, kin, ik.solver(kin, cfg.controller))
+
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
         """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
         x_d = reference_at(self.cfg.task, self.origin, self.tau).x_d
@@ -90,7 +92,7 @@ class ControllerCore:
         self.anchor(p_meas, r_meas)
         ref = reference_at(self.cfg.task, self.origin, self.tau)
         zeros, ones = np.zeros(M_AXES), np.ones(M_AXES)
-        kd = damping.damping(self.kp, self.mass, self.cfg.controller.damping)
+        kd = admittance.damping_kd(self.kp, self.mass, self.cfg.controller.damping)
         tel = Telemetry(
             seq=state.seq, limits_seq=limits.seq, running=False,
             x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
@@ -106,9 +108,9 @@ class ControllerCore:
         w_ext = self.ft.update(w_meas).copy()
         ref = reference_at(self.cfg.task, self.origin, self.tau)
         x, xdot = self.adm
-        x_err = sliding.pose_error(ref.x_d, x)  # (4)
-        eps = sliding.sliding_error(x_err, ref.xdot_d - xdot, c.delta)  # (5)
-        kd = damping.damping(self.kp, self.mass, c.damping)  # (7)
+        x_err = admittance.pose_error(ref.x_d, x)  # (4)
+        eps = admittance.sliding_error(x_err, ref.xdot_d - xdot, c.delta)  # (5)
+        kd = admittance.damping_kd(self.kp, self.mass, c.damping)  # (7)
         w_bar = wrench.clamp_norm(
             wrench.active_wrench(self.kp, x_err, kd, ref.xdot_d, self.w_ff), c.force_limit_n
         )
@@ -130,7 +132,7 @@ class ControllerCore:
             alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
             tau_s=self.tau,
         )  # fmt: skip
-        self.adm = admittance.integrate(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
+        self.adm = admittance.euler_step(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
         self.kp, self.w_ff = adaptation.adapt(
             c.adaptation, self.kp, self.w_ff, eps, gamma_star, self.gains, dt
         )

@@ -11,9 +11,9 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from common import ft_can
-from common.config import FtConfig
-from common.types import RobotState
+from upaa.common.config import FtConfig
+from upaa.common.wire import can_frames as ft_can
+from upaa.common.wire.messages import RobotState
 
 _DRAIN_MAX = 64  # frames taken per request() after a missed answer
 

@@ -1,0 +1,1 @@
+"""The estimator service: the power-bound law (22)."""

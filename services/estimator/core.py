@@ -4,23 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.config import Config
-from common.power_bound import PowerBoundGains, p_plus_step
-from common.types import PPlus, Telemetry
-
-M_AXES = 3
+from upaa.common.config import Config
+from upaa.common.law.power_bound import PowerBoundGains, p_plus_step
+from upaa.common.tick import M_AXES, axes
+from upaa.common.wire.messages import PPlus, Telemetry
 
 
 def power_bound_gains(cfg: Config) -> PowerBoundGains:
     c = cfg.controller
-    return PowerBoundGains(
-        beta_c=np.asarray(c.beta_c[:M_AXES], dtype=float),
-        gamma_c=np.asarray(c.gamma_c[:M_AXES], dtype=float),
-        p_min=c.p_min,
-        p_max=c.p_max,
-        p_band_w=c.p_band_w,
-        law=c.p_plus_law,
-    )
+    return PowerBoundGains(axes(c.beta_c), axes(c.gamma_c), c.p_min, c.p_max, c.p_band_w, c.p_plus_law)
 
 
 class EstimatorCore:
@@ -33,6 +25,6 @@ class EstimatorCore:
         self.p_plus = np.full(M_AXES, cfg.controller.p_plus_initial)
 
     def step(self, tel: Telemetry) -> PPlus:
-        if self.enabled and tel.running:  # adaptation stands still unless running (ERRATA.md)
+        if self.enabled and tel.running:  # adaptation stands still unless running (docs/paper.md)
             self.p_plus = p_plus_step(self.p_plus, tel.gamma, tel.eps, tel.p, self.gains, self.dt)
         return PPlus(seq=tel.seq, p_plus_w=self.p_plus)

@@ -2,35 +2,31 @@
 
 from __future__ import annotations
 
-from common.types import PPlus, Telemetry
-from services.estimator.core import EstimatorCore
-from services.node import Mailbox, Node, run_service, serve
-from services.realtime import tune_process
+from upaa.common.tick import M_AXES
+from upaa.common.wire.messages import PPlus, Telemetry
+from upaa.services.estimator.core import EstimatorCore
+from upaa.services.shell.node import Mailbox, Node, Replies, run_service, serve
 
-PEERS = ("robot", "controller", "supervisor")
-DEADLOCK_S = 10.0
+
+class EstimatorShell:
+    """Answers each telemetry(k) with p_plus(k); a repeated telemetry(k) gets the same answer again."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.core = EstimatorCore(node.cfg)
+        self.telemetry = Mailbox()
+        node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES)
+        self.replies = Replies(node.publisher(node.keys.p_plus))
+
+    def handle(self, tel: Telemetry) -> None:
+        out = self.core.step(tel)
+        self.node.ticks += 1
+        self.replies.send(tel.seq, PPlus(out.seq, out.p_plus_w.copy()))
+
+    def run(self) -> None:
+        self.node.join()
+        serve(self.node, self.telemetry, self.handle, self.replies.resend, every=True)
 
 
 def run(node: Node) -> int:
-    core = EstimatorCore(node.cfg)
-    telemetry = Mailbox()
-    node.subscribe(node.keys.telemetry, Telemetry, telemetry, m=3)
-    put_p_plus = node.publisher(node.keys.p_plus)
-    sent: dict[int, PPlus] = {}
-
-    def handle(tel: Telemetry) -> None:
-        out = core.step(tel)
-        out = PPlus(out.seq, out.p_plus_w.copy())
-        sent[tel.seq] = out
-        sent.pop(tel.seq - 8, None)
-        node.ticks += 1
-        put_p_plus(out)
-
-    def body() -> None:
-        node.announce()
-        node.wait_for_peers(PEERS, timeout_s=60.0)
-        tune_process(node.cfg, "estimator", node.mode == "realtime")  # links up: real-time from here
-        resend = lambda seq: put_p_plus(sent[seq]) if seq in sent else None  # noqa: E731
-        serve(node, telemetry, handle, resend, every=True, deadlock_s=DEADLOCK_S)
-
-    return run_service(node, body)
+    return run_service(node, EstimatorShell(node).run)

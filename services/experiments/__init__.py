@@ -12,9 +12,9 @@ NAMES = ("pushing", "hrc", "sweep")
 
 def run_experiment(args: argparse.Namespace) -> int:
     """`upaa experiment NAME`: run it into args.out (default out/experiments/NAME); 130 on Ctrl-C."""
-    from services.experiments.base import Experiment, ExperimentError
+    from upaa.services.experiments.base import Experiment, ExperimentError
 
-    module = importlib.import_module(f"services.experiments.{args.name}")
+    module = importlib.import_module(f"upaa.services.experiments.{args.name}")
     exp = Experiment(args.name, Path(args.out or f"out/experiments/{args.name}"), args)
     try:
         outputs = module.run(exp)

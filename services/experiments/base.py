@@ -9,35 +9,24 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from common.config import Config, load_config
-from common.series import save_npz
-from common.summary import write_summary
-from services.progress import ProgressLine
-from services.sim import RunResult, run_inprocess
+from upaa.common.config import Config, load_config
+from upaa.services.runs.inprocess import RunResult, run_inprocess
+from upaa.services.runs.progress import ProgressLine
+from upaa.services.runs.series import save_npz
+from upaa.services.runs.summary import write_summary
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 class ExperimentError(RuntimeError):
-    """An experiment cannot run as asked (e.g. --distributed without services.up)."""
-
-
-def distributed_runner() -> Callable[..., RunResult]:
-    try:
-        from services.up import run_distributed  # written by the lead; not part of this package
-    except ImportError as exc:
-        raise ExperimentError(
-            "--distributed needs services.up.run_distributed(cfg) -> RunResult, which this checkout "
-            f"does not provide yet ({exc}); run without --distributed for the in-process runner"
-        ) from None
-    return run_distributed
+    """An experiment cannot run as asked (e.g. a malformed --masses list)."""
 
 
 def _git(*cmd: str) -> str | None:
@@ -69,8 +58,8 @@ def stopped_early(data: Mapping[str, np.ndarray], cfg: Config) -> bool:
 
     (RunResult's summary can miss such a veto: the runner stops on the veto before recording it.)
     """
-    from common.reference import nominal_duration_s
-    from services.sim import max_ticks
+    from upaa.common.law.reference import nominal_duration_s
+    from upaa.services.runs.inprocess import max_ticks
 
     task, a = cfg.task, cfg.task.axis
     goal = task.speed * nominal_duration_s(task)
@@ -151,7 +140,9 @@ class Experiment:
         start = time.monotonic()
         progress = None if quiet else ProgressLine(tag)
         if getattr(self.args, "distributed", False):
-            result = distributed_runner()(cfg, progress=progress)  # lockstep: bit-equal to in-process
+            from upaa.services.runs.distributed import run_distributed
+
+            result = run_distributed(cfg, progress=progress)  # lockstep: bit-equal to in-process
         else:
             result = run_inprocess(cfg, progress)
         if progress:

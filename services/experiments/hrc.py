@@ -11,10 +11,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-import common.plotting  # noqa: F401  (selects the Agg backend)
-from common.config import Config, ScenarioConfig
-from services.experiments.base import Experiment, md_table, provenance, save_figure, stopped_early
-from services.robot.plants.human import human_force
+import upaa.services.runs.plotting  # noqa: F401  (selects the Agg backend)
+from upaa.common.config import Config, ScenarioConfig
+from upaa.services.experiments.base import Experiment, md_table, provenance, save_figure, stopped_early
+from upaa.services.robot.sim.human import human_force
 
 CONTROLLERS = ("vaa", "upaa")
 COLORS = {"vaa": "tab:red", "upaa": "tab:blue"}

@@ -9,8 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from common.plotting import fig3, running_window  # selects the Agg backend
-from services.experiments.base import Experiment, provenance, save_figure, summary_table
+from upaa.services.experiments.base import Experiment, provenance, save_figure, summary_table
+from upaa.services.runs.plotting import fig3, running_window  # selects the Agg backend
 
 CONTROLLERS = ("standard", "vaa", "upaa")
 Series = Mapping[str, np.ndarray]

@@ -11,9 +11,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-import common.plotting  # noqa: F401  (selects the Agg backend)
-from common.summary import LAST_WINDOW_S
-from services.experiments.base import Experiment, ExperimentError, md_table, provenance, save_figure
+import upaa.services.runs.plotting  # noqa: F401  (selects the Agg backend)
+from upaa.services.experiments.base import Experiment, ExperimentError, md_table, provenance, save_figure
+from upaa.services.runs.summary import LAST_WINDOW_S
 
 G = 9.81
 TOLERANCE = 0.2  # p_plus within 20% of the applied power

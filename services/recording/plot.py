@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from common import messages
-from services.recording.mcap_file import Recording, RecordingError
+from upaa.common.wire import codec
+from upaa.services.recording.mcap_file import Recording, RecordingError
 
 
 def load_series(path: str | Path, axis: int | None = None) -> tuple[dict[str, Any], int, Recording]:
-    """The Series columns common.plotting.fig3 needs, rebuilt from the recorded telemetry, limits,
-    state and truth (as services.up.build_result does). Returns (data, axis, recording).
+    """The Series columns upaa.services.runs.plotting.fig3 needs, rebuilt from the recorded telemetry, limits,
+    state and truth (as upaa.services.runs.distributed.build_result does). Returns (data, axis, recording).
 
     A tick needs its telemetry and state; its limits are those the telemetry names (the first
     recorded limits stand in for the initial limits(-1)); without truth (a real robot) the box is NaN.
@@ -19,8 +19,8 @@ def load_series(path: str | Path, axis: int | None = None) -> tuple[dict[str, An
     """
     import numpy as np
 
-    from common.series import Series
-    from common.types import Limits, RobotState, Telemetry
+    from upaa.common.wire.messages import Limits, RobotState, Telemetry
+    from upaa.services.runs.series import Series
 
     rec = Recording(path)
     tel: dict[int, Telemetry] = {}
@@ -32,8 +32,8 @@ def load_series(path: str | Path, axis: int | None = None) -> tuple[dict[str, An
         if m.schema not in ("telemetry", "state", "limits", "truth"):
             continue
         try:
-            msg = messages.from_dict(m.data)
-        except messages.DecodeError:
+            msg = codec.from_dict(m.data)
+        except codec.DecodeError:
             continue
         if m.schema == "truth":
             box[msg.seq] = msg.box_pos
@@ -58,7 +58,7 @@ def load_series(path: str | Path, axis: int | None = None) -> tuple[dict[str, An
 
 def plot(path: str | Path, out_dir: str | Path | None = None, axis: int | None = None) -> Path:
     """Fig. 3 (pose, requested power with p_plus, valve gain) of a recording, as <stem>.fig3.png."""
-    from common.plotting import fig3
+    from upaa.services.runs.plotting import fig3
 
     path = Path(path)
     data, axis, _ = load_series(path, axis)

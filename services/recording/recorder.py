@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common import messages
-from common.keys import SERVICES, Keys
-from services.progress import ProgressLine
-from services.recording.mcap_file import (
+from upaa.common.wire import codec
+from upaa.common.wire.keys import SERVICES, Keys
+from upaa.common.wire.messages import Status
+from upaa.services.recording.mcap_file import (
     CHUNK_SIZE,
     MESSAGE_ENCODING,
     METADATA_NAME,
@@ -22,6 +22,7 @@ from services.recording.mcap_file import (
     dumps,
     upaa_version,
 )
+from upaa.services.runs.progress import ProgressLine
 
 STATUS_POLL_S = 0.2
 STATUS_TIMEOUT_S = 0.5
@@ -96,23 +97,23 @@ class McapRecorder:
 
     def _write(self, log_time: int, key: str, payload: bytes) -> None:
         try:
-            msg = messages.decode_any(payload)
-        except messages.DecodeError:
+            msg = codec.decode_any(payload)
+        except codec.DecodeError:
             self.stats.undecodable += 1
             return
         channel = self._channels.get(key)
         if channel is None:
             channel = self._channel(key, type(msg))
         seq = self._seq[channel] = self._seq.get(channel, -1) + 1
-        self._writer.add_message(channel, log_time, dumps(messages.as_dict(msg)), log_time, seq)
+        self._writer.add_message(channel, log_time, dumps(codec.as_dict(msg)), log_time, seq)
         self.stats.messages += 1
         self.stats.per_topic[key] = self.stats.per_topic.get(key, 0) + 1
 
     def _channel(self, key: str, cls: type) -> int:
-        name = messages.schema_of(cls)
+        name = codec.schema_of(cls)
         schema = self._schemas.get(name)
         if schema is None:
-            data = dumps(messages.json_schema(cls))
+            data = dumps(codec.json_schema(cls))
             schema = self._schemas[name] = self._writer.register_schema(f"upaa.{name}", SCHEMA_ENCODING, data)
         channel = self._writer.register_channel(key, MESSAGE_ENCODING, schema, {"upaa_schema": name})
         self._channels[key] = channel
@@ -125,8 +126,8 @@ class McapRecorder:
                 for reply in self._session.get(self.keys.status(service), timeout=STATUS_TIMEOUT_S):
                     if reply.ok is None:
                         continue
-                    with contextlib.suppress(messages.DecodeError):
-                        st = messages.decode(messages.Status, reply.ok.payload)
+                    with contextlib.suppress(codec.DecodeError):
+                        st = codec.decode(Status, reply.ok.payload)
                         self._hashes[st.service] = st.config_hash
 
     def _write_metadata(self) -> None:
@@ -173,7 +174,7 @@ def record(path: str | Path, endpoint: str, robot_id: str = "r0", duration_s: fl
     progress, if given, gets the running stats and the seconds recorded, about once a second.
     auth: Credentials for a secure router (the observer may subscribe to everything).
     """
-    from common import zenoh_config
+    from upaa.services.shell import zenoh_config
 
     stop = stop or threading.Event()
     usrpwd = auth.usrpwd() if auth is not None else None

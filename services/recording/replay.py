@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common import messages
-from services.recording.mcap_file import Recording, RecordingError
+from upaa.common.wire import codec
+from upaa.services.recording.mcap_file import Recording, RecordingError
 
 
 @dataclass
@@ -22,7 +22,7 @@ class ReplayStats:
 
 
 def parse_rate(text: str) -> float | None:
-    """"max" -> None (as fast as possible); otherwise a speed-up factor > 0 (1.0: the original rate)."""
+    """ "max" -> None (as fast as possible); otherwise a speed-up factor > 0 (1.0: the original rate)."""
     if text.strip().lower() == "max":
         return None
     try:
@@ -50,7 +50,7 @@ def replay(path: str | Path, endpoint: str, rate: float | None = 1.0, wait_s: fl
     """
     import zenoh
 
-    from common import zenoh_config
+    from upaa.services.shell import zenoh_config
 
     stop = stop or threading.Event()
     rec = Recording(path)
@@ -61,15 +61,15 @@ def replay(path: str | Path, endpoint: str, rate: float | None = 1.0, wait_s: fl
             raise RecordingError(f"upaa services are alive at {endpoint} ({', '.join(live)}): a replay would "
                                  "command them; replay into a router of its own")  # fmt: skip
         pubs: dict[str, Any] = {}
-        encoding = zenoh.Encoding(messages.ENCODING)
+        encoding = zenoh.Encoding(codec.ENCODING)
         t_first: int | None = None
         t0 = 0.0
         for m in rec.messages():
             if stop.is_set():
                 break
             try:
-                payload = messages.encode(messages.from_dict(m.data))
-            except (messages.DecodeError, ValueError, TypeError):
+                payload = codec.encode(codec.from_dict(m.data))
+            except (codec.DecodeError, ValueError, TypeError):
                 stats.skipped += 1
                 continue
             pub = pubs.get(m.key)

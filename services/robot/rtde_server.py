@@ -14,14 +14,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from common.types import RobotState
-from services.robot.rtde_variables import FORMATS, HEADER, INPUTS, OUTPUTS, Recipe, output_recipe
+from upaa.common.wire.messages import RobotState
+from upaa.services.robot.rtde_variables import FORMATS, HEADER, INPUTS, OUTPUTS, Recipe, output_recipe
 
 log = logging.getLogger(__name__)
 
 MAX_PACKET = 16384  # a request larger than this is garbage (ur_rtde's default 'O' request is 1116 B)
 PROTOCOL_VERSION = 2  # the only RTDE protocol version served (ur_rtde 1.6.5 asks for 2)
-MAX_FREQUENCY_HZ = 500.0  # the e-Series controller rate (reference/UR10E.md, "The control period")
+MAX_FREQUENCY_HZ = 500.0  # the e-Series controller rate (docs/ur10e.md, "The control period")
 
 
 class _Garbage(Exception):

@@ -9,13 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from common import types as T
-from common.types import RobotState
+from upaa.common.wire import messages as T
+from upaa.common.wire.messages import RobotState
 
-# Packet framing (reference/UR10E.md, "RTDE data"): big-endian uint16 size (header included) + uint8 type.
+# Packet framing (docs/ur10e.md, "RTDE on the wire"): big-endian uint16 size (header included) + uint8 type.
 HEADER = struct.Struct(">HB")
 JOINT_RUNNING, JOINT_IDLE = 253, 255  # UR joint_mode codes (RTDE guide); not carried by RobotState
-ROBOT_MODE_POWER_ON = 4  # reference/UR10E.md, "State codes"
+ROBOT_MODE_POWER_ON = 4  # docs/ur10e.md, "State codes"
 
 FORMATS = {
     "BOOL": "?",

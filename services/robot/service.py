@@ -12,16 +12,14 @@ import logging
 import sys
 import time
 
-from common.config import Config
-from common.messages import Stop, Truth, Veto
-from common.types import Lifecycle, Limits, RobotState, SpeedJ
-from common.zenoh_security import Credentials
-from services.node import Arrival, DeadlockError, Mailbox, Node, run_service
-from services.realtime import Deadline, GcPacer, LatencyLog, tune_process
-from services.robot.backends import Robot, make_robot
+from upaa.common.config import Config
+from upaa.common.tick import M_AXES
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Stop, Truth, Veto
+from upaa.services.robot.backends import Robot, make_robot
+from upaa.services.shell.node import DEADLOCK_S, Arrival, DeadlockError, Mailbox, Node, run_service
+from upaa.services.shell.realtime import Deadline, GcPacer, LatencyLog
+from upaa.services.shell.security import Credentials
 
-PEERS = ("controller", "supervisor", "estimator")
-DEADLOCK_S = 10.0  # lockstep: give up when a message is this late (an error, never a veto)
 log = logging.getLogger("upaa.robot")
 
 
@@ -39,7 +37,7 @@ class RobotShell:
         self.speedj, self.limits, self.stops = Mailbox(), Mailbox(), Mailbox(keep=8)
         k = node.keys
         node.subscribe(k.speedj, SpeedJ, self.speedj, n=self.robot.n_joints)
-        node.subscribe(k.limits, Limits, self.limits, m=3)
+        node.subscribe(k.limits, Limits, self.limits, m=M_AXES)
         node.subscribe(k.stop, Stop, self.stops)
         node.subscribe(k.veto, Veto, self.stops)
         self.put_state = node.publisher(k.state)
@@ -57,7 +55,7 @@ class RobotShell:
         port = self.cfg.robot.rtde_port
         if port <= 0 or not self.robot.simulated:
             return None
-        from services.robot.rtde_server import RtdeServer
+        from upaa.services.robot.rtde_server import RtdeServer
 
         try:
             server = RtdeServer("127.0.0.1", port)
@@ -73,7 +71,7 @@ class RobotShell:
         ft = self.cfg.ft
         if ft.source != "can" or not self.robot.simulated:
             return None
-        from services.robot.ft_can_sensor import FtCanDevice
+        from upaa.services.robot.sim.ft_can_sensor import FtCanDevice
 
         prefix = "socket://127.0.0.1:"
         if not ft.can_channel.startswith(prefix):
@@ -150,7 +148,7 @@ class RobotShell:
             k = state.seq
             self.publish(state)
             arrival = self._wait_speedj(k, state)
-            lim = self.limits.wait_seq(k, DEADLOCK_S, self.node.stop)
+            lim = self.limits.wait_seq(k, self.node.stop)
             self.record_latency(k)
             enabled, veto = self.gate(lim, time.monotonic())
             state = self.core.tick(pending, enabled, veto)
@@ -160,11 +158,11 @@ class RobotShell:
     def _wait_speedj(self, k: int, state: RobotState) -> Arrival:
         """speedj(k); state(0) is re-sent until answered, since peers may still be subscribing."""
         if k > 0:
-            return self.speedj.wait_seq(k, DEADLOCK_S, self.node.stop)
+            return self.speedj.wait_seq(k, self.node.stop)
         deadline = time.monotonic() + DEADLOCK_S
         while True:
             try:
-                return self.speedj.wait_seq(0, 0.1, self.node.stop)
+                return self.speedj.wait_seq(0, self.node.stop, 0.1)
             except DeadlockError:
                 if time.monotonic() > deadline or self.node.stop.is_set():
                     raise
@@ -200,6 +198,10 @@ class RobotShell:
             self.node.metrics["ticks"] = float(state.seq)  # the rest is computed when status is asked
         pacer.close()
 
+    def run(self) -> None:
+        self.node.join()
+        self.run_lockstep() if self.node.mode == "lockstep" else self.run_realtime()
+
 
 def run(node: Node, robot: Robot | None = None) -> int:
     try:
@@ -207,22 +209,15 @@ def run(node: Node, robot: Robot | None = None) -> int:
     except BaseException:
         node.close()  # closes the robot too (a closer), and the RTDE server if it started
         raise
-
-    def body() -> None:
-        node.announce()
-        node.wait_for_peers(PEERS, timeout_s=60.0)
-        tune_process(node.cfg, "robot", node.mode == "realtime")  # links up: real-time from here
-        shell.run_lockstep() if node.mode == "lockstep" else shell.run_realtime()
-
-    return run_service(node, body)
+    return run_service(node, shell.run)
 
 
 def main_ur(cfg: Config, endpoint: str, mode: str = "realtime", lowlatency: bool = False,
             auth: Credentials | None = None) -> int:  # fmt: skip
     """`upaa run robot-ur`: connect the UR first (a one-line error, quickly, if it is unreachable), then
-    join the system as the robot service (auth: secure mode, as services.node.Node takes it).
+    join the system as the robot service (auth: secure mode, as upaa.services.shell.node.Node takes it).
     1: the UR is unreachable or was lost; 2: a bad setting. A router that refuses raises zenoh.ZError."""
-    from services.robot.ur_adapter import UrConnectionError
+    from upaa.services.robot.ur import UrConnectionError
 
     def fail(code: int, text: str) -> int:
         print(f"upaa run robot-ur: {text}", file=sys.stderr)

@@ -7,11 +7,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common import tank
-from common.config import Config
-from common.types import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
+from upaa.common.config import Config
+from upaa.common.law import tank
+from upaa.common.tick import M_AXES, initial_limits
+from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
 
-M_AXES = 3
 HISTORY = 256  # limits kept to check which ones a telemetry message used
 
 
@@ -33,11 +33,9 @@ class SupervisorCore:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.dt = cfg.robot.dt_s
-        self.tank_energy_j = cfg.tank.initial_j
-        self.alpha = tank.alpha_of(self.tank_energy_j, cfg.tank)
-        self.phi = tank.phi_of(self.tank_energy_j, cfg.tank)
-        c = cfg.controller
-        self.p_plus_initial = np.full(M_AXES, c.p_plus_initial)
+        first = initial_limits(cfg)
+        self.tank_energy_j, self.alpha, self.phi = first.tank_energy_j, first.alpha, first.phi
+        self.p_plus_initial = first.p_plus_w
         self.p_plus = self.p_plus_initial.copy()
         self.lifecycle = Lifecycle.INIT
         self.countdown = 0
@@ -116,7 +114,7 @@ class SupervisorCore:
         self._drawn_delta_j = flows.drawn_j
         floor_j = self.cfg.tank.t_min_j - self.cfg.supervisor.energy_tolerance_j
         self._floor_breach = self.tank_energy_j - flows.drawn_j < floor_j
-        step = tank.integrate(self.tank_energy_j, flows, self.cfg.tank)
+        step = tank.apply_flows(self.tank_energy_j, flows, self.cfg.tank)
         self.tank_energy_j, self.alpha, self.phi = step.tank_energy_j, step.alpha, step.phi
         self.tank_min_j = min(self.tank_min_j, self.tank_energy_j)
 

@@ -4,31 +4,29 @@ from __future__ import annotations
 
 import time
 
-from common.messages import Kill, Reset, Veto
-from common.types import Limits, PPlus, RobotState, Telemetry
-from services.node import Mailbox, Node, run_service, serve
-from services.realtime import Deadline, GcPacer, tune_process
-from services.supervisor.core import SupervisorCore, SupervisorInputs
-
-PEERS = ("robot", "controller", "estimator")
-DEADLOCK_S = 10.0
+from upaa.common.tick import M_AXES
+from upaa.common.wire.messages import Kill, PPlus, Reset, RobotState, Telemetry, Veto
+from upaa.services.shell.node import Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.realtime import Deadline, GcPacer
+from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
 
 
 class SupervisorShell:
+    """Steps the core on telemetry (lockstep) or every 2 ms (realtime); publishes limits and vetoes."""
+
     def __init__(self, node: Node) -> None:
         self.node, self.cfg = node, node.cfg
         self.core = SupervisorCore(self.cfg)
         self.telemetry, self.states, self.p_plus = Mailbox(), Mailbox(), Mailbox()
         self.kills, self.resets = Mailbox(keep=8), Mailbox(keep=8)
-        k, n = node.keys, None
-        node.subscribe(k.telemetry, Telemetry, self.telemetry, m=3)
-        node.subscribe(k.state, RobotState, self.states, n=n)
-        node.subscribe(k.p_plus, PPlus, self.p_plus, m=3)
+        k = node.keys
+        node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES)
+        node.subscribe(k.state, RobotState, self.states)
+        node.subscribe(k.p_plus, PPlus, self.p_plus, m=M_AXES)
         node.subscribe(k.kill, Kill, self.kills, seq_of=lambda m: 0)
         node.subscribe(k.reset, Reset, self.resets, seq_of=lambda m: 0)
-        self.put_limits = node.publisher(k.limits)
+        self.limits = Replies(node.publisher(k.limits))
         self.put_veto = node.publisher(k.veto)
-        self.sent: dict[int, Limits] = {}
         self.kills_seen = self.resets_seen = 0
         self.seq = 0
         self.fallback_since_s = 0.0
@@ -42,9 +40,7 @@ class SupervisorShell:
     def publish(self, k: int, inputs: SupervisorInputs) -> None:
         was = self.core.vetoed
         limits = self.core.step(k, inputs)
-        self.sent[k] = limits
-        self.sent.pop(k - 8, None)
-        self.put_limits(limits)
+        self.limits.send(k, limits)
         self.node.lifecycle, self.node.ticks = limits.lifecycle, k + 1
         if limits.veto and not was:
             self.node.last_error = f"veto {limits.veto_reason} at tick {k}"
@@ -59,8 +55,8 @@ class SupervisorShell:
     def lockstep_step(self, tel: Telemetry) -> None:
         """Tick k: telemetry(k), state(k) and p_plus(k-1), exactly the in-process inputs."""
         k, stop = tel.seq, self.node.stop
-        state = self.states.wait_seq(k, DEADLOCK_S, stop).msg
-        p_plus = None if k == 0 else self.p_plus.wait_seq(k - 1, DEADLOCK_S, stop).msg
+        state = self.states.wait_seq(k, stop).msg
+        p_plus = None if k == 0 else self.p_plus.wait_seq(k - 1, stop).msg
         kill, reset = self.operator()
         self.publish(k, SupervisorInputs(tel, state, p_plus, kill, reset))
 
@@ -86,19 +82,14 @@ class SupervisorShell:
             self.publish(self.seq, inputs)
             self.seq += 1
 
+    def run(self) -> None:
+        self.node.join()
+        self.core.arm()
+        if self.node.mode == "realtime":
+            self.run_realtime()
+        else:
+            serve(self.node, self.telemetry, self.lockstep_step, self.limits.resend, every=True)
+
 
 def run(node: Node) -> int:
-    shell = SupervisorShell(node)
-
-    def body() -> None:
-        node.announce()
-        node.wait_for_peers(PEERS, timeout_s=60.0)
-        tune_process(node.cfg, "supervisor", node.mode == "realtime")  # links up: real-time from here
-        shell.core.arm()
-        if node.mode == "realtime":
-            shell.run_realtime()
-            return
-        resend = lambda seq: shell.put_limits(shell.sent[seq]) if seq in shell.sent else None  # noqa: E731
-        serve(node, shell.telemetry, shell.lockstep_step, resend, every=True, deadlock_s=DEADLOCK_S)
-
-    return run_service(node, body)
+    return run_service(node, SupervisorShell(node).run)

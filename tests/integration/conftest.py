@@ -6,8 +6,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from common import zenoh_config
 from tests.integration import procs
+from upaa.services.shell import zenoh_config
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -18,11 +18,11 @@ def _no_leftover_children() -> Iterator[None]:
 
 @pytest.fixture
 def router_proc() -> Iterator[tuple[procs.Child, str]]:
-    """(child, endpoint) of a router started with `python -m services.router`."""
+    """(child, endpoint) of a router started with `python -m upaa.services.shell.router`."""
     last: Exception | None = None
     for _ in range(3):  # free_port() can race with another binder
         port = zenoh_config.free_port()
-        child = procs.start_module("services.router", "--port", str(port))
+        child = procs.start_module("upaa.services.shell.router", "--port", str(port))
         try:
             child.wait_for_line(r"^router listening on tcp/127\.0\.0\.1:\d+$", timeout_s=15)
         except (TimeoutError, RuntimeError) as exc:

@@ -3,10 +3,10 @@ unit tests' fakes (tests/unit/test_ur_adapter.py), so robot-ur joins a real rout
 
 import sys
 
-from services import cli
-from services.robot import ur_adapter
 from tests.unit.test_ur_adapter import fake_ur
+from upaa.services import cli
+from upaa.services.robot import ur
 
 if __name__ == "__main__":
-    ur_adapter.connect = lambda cfg, *args, **kwargs: fake_ur(cfg)[0]
+    ur.connect = lambda cfg, *args, **kwargs: fake_ur(cfg)[0]
     sys.exit(cli.main(sys.argv[1:]))

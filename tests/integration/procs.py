@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from services.up import own_group_dies_with_parent
+from upaa.services.runs.children import own_group_dies_with_parent
 
 REPO = Path(__file__).resolve().parents[2]
 _LIVE: set[Child] = set()
@@ -142,7 +142,7 @@ def wait_for_token(session, key: str, timeout_s: float = 10.0) -> float:
 
 def _hold_token(argv: list[str]) -> int:
     """Child helper: connect, declare a liveliness token, print "token ready", wait for a signal."""
-    from common import zenoh_config
+    from upaa.services.shell import zenoh_config
 
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)

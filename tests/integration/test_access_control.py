@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import messages
-from common import zenoh_config as zc
-from common.config import load_config
-from common.types import SpeedJ
-from common.zenoh_security import Credentials
-from services import tools
-from services.up import System
 from tests.integration import procs
+from upaa.common.config import load_config
+from upaa.common.wire import codec
+from upaa.common.wire.messages import Kill, Message, Reset, SpeedJ, Veto
+from upaa.services.runs.distributed import System
+from upaa.services.shell import client as tools
+from upaa.services.shell import zenoh_config as zc
+from upaa.services.shell.security import Credentials
 
 pytestmark = pytest.mark.integration
 # Holding still while RUNNING: every speedj the robot obeys would show as motion. These tests are
@@ -31,7 +31,7 @@ STILL = 1e-3  # [m/s]
 
 
 def upaa(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=procs.REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "upaa", *args], cwd=procs.REPO, capture_output=True,
                           text=True, timeout=60)  # fmt: skip
 
 
@@ -58,7 +58,7 @@ class Witness:
 @pytest.fixture
 def secure_router():
     port = zc.free_port()
-    child = procs.start([sys.executable, "-u", "-m", "services.cli", "run", "router", "--port", str(port),
+    child = procs.start([sys.executable, "-u", "-m", "upaa", "run", "router", "--port", str(port),
                          "--secure"])  # fmt: skip
     try:
         child.wait_for_line(r"^router listening on tcp/127\.0\.0\.1:\d+$", timeout_s=20)
@@ -162,12 +162,12 @@ def settled_secure_system(settle_s: float = 3.0) -> System:
         try:
             deadline = time.monotonic() + 120
             robot = lambda s=system: status_or_none(s, "robot") or {}  # noqa: E731
-            while robot().get("lifecycle") != "RUNNING" or not system.rec.limits:
+            while robot().get("lifecycle") != "RUNNING" or not system.collector.limits:
                 system.check_alive()
                 assert time.monotonic() < deadline, "the secure system never reached RUNNING"
                 time.sleep(0.2)
             time.sleep(settle_s)
-            veto = system.rec.veto()
+            veto = system.collector.veto()
             if veto is None:
                 return system
             reasons.append(veto.veto_reason)
@@ -232,19 +232,22 @@ def speedj_flood(session: zenoh.Session, key: str, n_joints: int, marker: int, a
     """200 speedj at about 1 kHz, 0.5 rad/s on every joint; the seq carries a marker."""
     qd = np.full(n_joints, 0.5)
     for i in range(200):
-        session.put(key, messages.encode(SpeedJ(marker + i, qd, 20.0)), attachment=attachment)
+        session.put(key, codec.encode(SpeedJ(marker + i, qd, 20.0)), attachment=attachment)
         time.sleep(0.001)
 
 
 def robot_speeds_since(system: System, t0: float) -> list[float]:
-    states, arrivals = system.rec.state.copy(), system.rec.state_t.copy()  # callbacks keep inserting
+    states, arrivals = (
+        system.collector.state.copy(),
+        system.collector.state_t.copy(),
+    )  # callbacks keep inserting
     return [float(np.linalg.norm(states[k].actual_TCP_speed[:3])) for k, t in arrivals.items()
             if t > t0 and k in states]  # fmt: skip
 
 
 def test_an_observer_cannot_command_the_robot(held):
     keys, controller_zid = held.keys, status(held, "controller")["zid"]
-    n = len(held.rec.state[max(held.rec.state)].actual_q)
+    n = len(held.collector.state[max(held.collector.state)].actual_q)
     witness = Witness(held.endpoint, keys.speedj)
     observer, controller = client(held.endpoint, "observer"), client(held.endpoint, "controller")
     try:
@@ -271,18 +274,18 @@ def test_an_observer_cannot_command_the_robot(held):
 
 def _seq(payload: bytes) -> int:
     try:
-        return messages.decode(SpeedJ, payload).seq
-    except messages.DecodeError:
+        return codec.decode(SpeedJ, payload).seq
+    except codec.DecodeError:
         return -1
 
 
-def send(session: zenoh.Session, key: str, msg: messages.Message) -> None:
+def send(session: zenoh.Session, key: str, msg: Message) -> None:
     """Put msg as `upaa kill` and `upaa reset` do (BLOCK, REAL_TIME, express): under load a default
     put may be dropped on the way, which would pass for a denial."""
     pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                     priority=zenoh.Priority.REAL_TIME, express=True)  # fmt: skip
     try:
-        pub.put(messages.encode(msg))
+        pub.put(codec.encode(msg))
     finally:
         pub.undeclare()
 
@@ -315,7 +318,7 @@ def running(system: System, timeout_s: float = 20.0) -> str:
         assert stalled(err), f"the supervisor is STOPPED ({err!r}) before the test"
         operator = client(system.endpoint, "operator")
         try:
-            send(operator, system.keys.reset, messages.Reset(time.monotonic(), "test-recovery"))
+            send(operator, system.keys.reset, Reset(time.monotonic(), "test-recovery"))
         finally:
             operator.close()
     # after a reset the robot unlocks its protective stop only after 5 s, then ARMED counts down
@@ -346,23 +349,23 @@ def _kill_and_reset_rules(held: System) -> None:
     try:
         for who in ("controller", "observer"):
             s = sessions[who]
-            send(s, keys.veto, messages.Veto(0, f"by-{who}", time.monotonic()))
-            send(s, keys.kill, messages.Kill(time.monotonic(), f"by-{who}", "test"))
-            send(s, keys.reset, messages.Reset(time.monotonic(), f"by-{who}"))
+            send(s, keys.veto, Veto(0, f"by-{who}", time.monotonic()))
+            send(s, keys.kill, Kill(time.monotonic(), f"by-{who}", "test"))
+            send(s, keys.reset, Reset(time.monotonic(), f"by-{who}"))
         time.sleep(0.5)
         assert supervisor_state(held)[0] == "RUNNING", "a controller's or observer's veto or kill worked"
         assert witness.saw(b"by-controller") == 0 and witness.saw(b"by-observer") == 0
         assert max(robot_speeds_since(held, time.monotonic() - 0.4)) < STILL
         # The operator's kill passes and latches the veto; the controller's reset then does nothing.
-        send(sessions["operator"], keys.kill, messages.Kill(time.monotonic(), "by-operator", "t"))
+        send(sessions["operator"], keys.kill, Kill(time.monotonic(), "by-operator", "t"))
         _wait(lambda: supervisor_state(held)[0] == "STOPPED", 5.0, "the operator's kill to latch a veto")
         assert supervisor_state(held)[1].startswith("veto kill ")
         assert witness.saw(b"by-operator") == 1
-        send(sessions["controller"], keys.reset, messages.Reset(time.monotonic(), "by-controller"))
+        send(sessions["controller"], keys.reset, Reset(time.monotonic(), "by-controller"))
         time.sleep(1.0)
         assert supervisor_state(held)[0] == "STOPPED", "the controller's reset cleared the veto"
         assert witness.saw(b"by-controller") == 0
-        send(sessions["operator"], keys.reset, messages.Reset(time.monotonic(), "by-operator"))
+        send(sessions["operator"], keys.reset, Reset(time.monotonic(), "by-operator"))
         _wait(lambda: supervisor_state(held)[0] != "STOPPED", 8.0, "the operator's reset")
     finally:
         witness.close()

@@ -10,14 +10,14 @@ import sys
 
 import pytest
 
-from services.bench import host as bench_host
 from tests.integration import procs
+from upaa.services.bench import host as bench_host
 
 pytestmark = pytest.mark.integration
 
 
 def test_bench_writes_json_and_a_table_for_each_benchmark(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "services.cli", "bench", "host", "core", "--host-s", "0.5",
+    done = subprocess.run([sys.executable, "-m", "upaa", "bench", "host", "core", "--host-s", "0.5",
                            "--ticks", "200", "--out", str(tmp_path)], cwd=procs.REPO, capture_output=True,
                           text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr

@@ -10,16 +10,16 @@ import time
 import pytest
 import zenoh
 
-from common import zenoh_config as zc
-from common.config import load_config
-from common.reference import nominal_duration_s
-from common.types import Limits
-from common.zenoh_security import Credentials
-from services.sim import max_ticks
-from services.up import Recorder
 from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
 from tests.integration.stalls import retry_stalls
+from upaa.common.config import load_config
+from upaa.common.law.reference import nominal_duration_s
+from upaa.common.wire.messages import Limits
+from upaa.services.runs.distributed import RunCollector
+from upaa.services.runs.inprocess import max_ticks
+from upaa.services.shell import zenoh_config as zc
+from upaa.services.shell.security import Credentials
 
 pytest.importorskip("yaml")
 pytestmark = pytest.mark.integration
@@ -33,7 +33,7 @@ STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
 
 def python_argv(argv: list[str]) -> list[str]:
     assert argv[0] == "upaa"
-    return [sys.executable, "-u", "-m", "services.cli", *argv[1:]]
+    return [sys.executable, "-u", "-m", "upaa", *argv[1:]]
 
 
 def healthy(check: list[str], env: dict[str, str]) -> bool:
@@ -81,7 +81,7 @@ def compose_push(compose: dict) -> Limits | None:
             "observer", localize(compose, ["/run/secrets/observer_password"], {})[0]
         )
         session = zenoh.open(zc.build("client", connect=[endpoint], usrpwd=observer.usrpwd()))
-        rec = Recorder(cfg)
+        rec = RunCollector(cfg)
         handles = rec.attach(session)
         for name in ("supervisor", "estimator", "controller", "robot"):
             assert services[name]["depends_on"] == {"router": {"condition": "service_healthy"}}

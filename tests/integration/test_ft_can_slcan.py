@@ -9,9 +9,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from common.ft_can import FORCE_LSB_N, TORQUE_LSB_NM
-from services.controller.ft_source import CanFtSource
-from services.robot.ft_can_sensor import FtCanDevice
+from upaa.common.wire.can_frames import FORCE_LSB_N, TORQUE_LSB_NM
+from upaa.services.controller.ft_source import CanFtSource
+from upaa.services.robot.sim.ft_can_sensor import FtCanDevice
 
 pytestmark = [pytest.mark.integration, pytest.mark.filterwarnings("error")]
 HALF_LSB = np.array([FORCE_LSB_N] * 3 + [TORQUE_LSB_NM] * 3) / 2

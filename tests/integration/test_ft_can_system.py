@@ -2,8 +2,8 @@
 
 import pytest
 
-from common.config import load_config
-from services.up import run_distributed
+from upaa.common.config import load_config
+from upaa.services.runs.distributed import run_distributed
 
 pytestmark = pytest.mark.integration
 

@@ -14,15 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import messages, zenoh_config
-from common.config import load_config
-from common.keys import Keys
-from services import cli, up
-from services.recording import mcap_file, plot, recorder, replay
-from services.recording.mcap_file import Recording, TruncatedRecordingWarning
-from services.up import System
 from tests.integration import procs
 from tests.integration.stalls import retry_stalls
+from upaa.common.config import load_config
+from upaa.common.wire import codec
+from upaa.common.wire.keys import Keys
+from upaa.services import cli
+from upaa.services.recording import mcap_file, plot, recorder, replay
+from upaa.services.recording.mcap_file import Recording, TruncatedRecordingWarning
+from upaa.services.runs import distributed as up
+from upaa.services.runs.distributed import System
+from upaa.services.shell import zenoh_config
 
 pytestmark = pytest.mark.integration
 
@@ -39,23 +41,23 @@ class Recorded:
 def recorded(tmp_path_factory) -> Iterator[Recorded]:
     """A short lockstep pointmass run of `upaa up` recorded by the `upaa record` CLI in a child process.
 
-    The recorder starts once the router is up and before the services (a hook on services.up.spawn),
-    so that it holds every message from state(0) on. UPAA_RT_FIFO=realtime, as docs/recording.md
-    advises: lockstep services under SCHED_FIFO, flat out on 2 cores, starve this process's status
-    query and the recorder.
+    The recorder starts once the router is up and before the services (a hook on the distributed
+    runner's spawn), so that it holds every message from state(0) on. UPAA_RT_FIFO=realtime, as
+    docs/recording.md advises: lockstep services under SCHED_FIFO, flat out on 2 cores, starve this
+    process's status query and the recorder.
     """
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
     cfg = load_config(overrides=['robot.env="pointmass"', "task.distance=0.1"])
     children: list[procs.Child] = []
     spawn = up.spawn
 
-    def spawn_after_recorder(name, args, workdir):
+    def spawn_after_recorder(name, args, workdir, **kwargs):
         if name != "router" and not children:
             endpoint = args[args.index("--connect") + 1]
-            children.append(procs.start_module("services.cli", "record", str(path), "--router", endpoint,
+            children.append(procs.start_module("upaa", "record", str(path), "--router", endpoint,
                                                "--duration", "120"))  # fmt: skip
             children[0].wait_for_line(r"^upaa record: recording upaa/r0/\*\* ", timeout_s=30)
-        return spawn(name, args, workdir)
+        return spawn(name, args, workdir, **kwargs)
 
     system = System(cfg, "lockstep")
     try:
@@ -71,7 +73,7 @@ def recorded(tmp_path_factory) -> Iterator[Recorded]:
         finally:
             code = child.stop(timeout_s=30)  # SIGTERM: the recorder finishes the file
         assert code == 0, child.output()
-        states = {k: v for k, v in system.rec.state.copy().items() if k <= end}  # the run proper
+        states = {k: v for k, v in system.collector.state.copy().items() if k <= end}  # the run proper
     finally:
         system.close()
         for c in children:
@@ -118,7 +120,7 @@ def test_the_mcap_library_reads_channels_schemas_messages_and_the_header(recorde
     seqs = [d["seq"] for d, _ in states]
     assert seqs == list(range(len(seqs))) and len(seqs) > 300  # lockstep: every tick from state(0)
     for d, _ in states[: len(recorded.states)]:  # exactly what the system's own recorder decoded
-        assert d == messages.as_dict(recorded.states[d["seq"]])
+        assert d == codec.as_dict(recorded.states[d["seq"]])
     assert [m.sequence for _, m in states] == list(range(len(states)))
     times = [m.log_time for *_, m in msgs]
     assert times == sorted(times) and summary.statistics.message_count == len(msgs)
@@ -150,11 +152,11 @@ def test_replay_republishes_every_message_in_order_in_the_wire_format(recorded, 
     assert len(got) == len(expected)
     assert [k for k, _ in got] == [k for k, _ in expected]
     for (_, payload), (_, data) in zip(got, expected, strict=True):
-        assert messages.as_dict(messages.decode_any(payload)) == data
+        assert codec.as_dict(codec.decode_any(payload)) == data
     # bit for bit the msgpack a service sent: the recorded state equals the system's own
     first_state = next(p for k, p in got if k == KEYS.state)
-    seq = messages.decode_any(first_state).seq
-    assert first_state == messages.encode(recorded.states[seq])
+    seq = codec.decode_any(first_state).seq
+    assert first_state == codec.encode(recorded.states[seq])
 
 
 def test_replay_keeps_the_recorded_timing_or_goes_faster(recorded, router) -> None:
@@ -195,7 +197,7 @@ def _rewrite(src: Path, dst: Path, n: int) -> None:
 
 def test_upaa_echo_decodes_the_replayed_messages(recorded, router) -> None:
     states = [m.data for m in Recording(recorded.path).messages() if m.key == KEYS.state][:3]
-    echo = procs.start_module("services.cli", "echo", "robot/state", "--router", router, "--count", "3")
+    echo = procs.start_module("upaa", "echo", "robot/state", "--router", router, "--count", "3")
     try:
         probe = zenoh_config.open_session(zenoh_config.build("client", connect=[router]))
         try:  # echo's subscriber is known to the router once a publisher on its key matches
@@ -232,7 +234,7 @@ def test_a_truncated_recording_replays_up_to_the_cut_with_a_warning(recorded, ro
         session.close()
     assert stats.messages == len(part) == len(got) and stats.truncated
     # the CLI says so on stderr, and still succeeds
-    child = procs.start_module("services.cli", "replay", str(cut), "--router", router, "--rate", "max")
+    child = procs.start_module("upaa", "replay", str(cut), "--router", router, "--rate", "max")
     try:
         child.popen.wait(60)
     finally:
@@ -255,7 +257,7 @@ def test_replay_refuses_a_router_with_a_live_system(recorded) -> None:
 
 
 def test_plot_draws_fig3_from_the_recording(recorded, tmp_path, monkeypatch) -> None:
-    from common import plotting
+    from upaa.services.runs import plotting
 
     seen: list[list[tuple[str, str, str]]] = []
     close = plotting.plt.close
@@ -280,7 +282,7 @@ def test_plot_draws_fig3_from_the_recording(recorded, tmp_path, monkeypatch) -> 
 
 def test_record_and_replay_cli_errors_are_one_line() -> None:
     port = zenoh_config.free_port()
-    child = procs.start_module("services.cli", "replay", "/nonexistent.mcap", "--router",
+    child = procs.start_module("upaa", "replay", "/nonexistent.mcap", "--router",
                                zenoh_config.endpoint(port))  # fmt: skip
     try:
         child.popen.wait(60)
@@ -342,7 +344,7 @@ def test_the_upaa_up_cli_recorded_by_upaa_record_opens_replays_and_plots(router,
 
 
 def upaa_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=procs.REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "upaa", *args], cwd=procs.REPO, capture_output=True,
                           text=True, timeout=120)  # fmt: skip
 
 
@@ -350,7 +352,7 @@ def record_upaa_up(out: Path) -> tuple[subprocess.CompletedProcess, str]:
     """`upaa record` for 2 s of a realtime `upaa up`; with the output of `upaa up` if it ended first."""
     port = zenoh_config.free_port()
     # about recording, not timing: 100 ms staleness limits, as in test_access_control.py's HOLD
-    system = procs.start_module("services.cli", "up", "--env", "pointmass", "--port", str(port),
+    system = procs.start_module("upaa", "up", "--env", "pointmass", "--port", str(port),
                                 "--set", "task.distance=1.0", "--set", "supervisor.heartbeat_timeout_ms=100",
                                 "--set", "robot.watchdog_ms=100")  # fmt: skip
     try:

@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from common.config import load_config
-from services.up import System
 from tests.integration.test_rtde_server import EXPLICIT, UR_RTDE_PORT, check_matches, samples, ur_client
+from upaa.common.config import load_config
+from upaa.services.runs.distributed import System
 
 pytestmark = pytest.mark.integration
 
@@ -44,7 +44,7 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
     cfg = load_config(overrides=sets)
     with System(cfg, "realtime") as system:  # realtime: lockstep's SCHED_FIFO starves status
         deadline = time.monotonic() + 60
-        while not system.rec.state and time.monotonic() < deadline:
+        while not system.collector.state and time.monotonic() < deadline:
             system.check_alive()
             time.sleep(0.05)
         with ur_client("--samples", "40") as default, ur_client("--variables", ",".join(EXPLICIT),
@@ -56,11 +56,13 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
         with socket.create_connection(("127.0.0.1", UR_RTDE_PORT), timeout=5.0) as s:
             s.sendall(b"\x00\x03Z")
             assert s.recv(10) == b""
-        ticks = max(system.rec.state)
+        ticks = max(system.collector.state)
         time.sleep(0.3)
         system.check_alive()
-        assert max(system.rec.state) > ticks, "the stand-in stopped after a garbage client"
-        by_ts = {st.timestamp: st for st in system.rec.state.copy().values()}  # the Zenoh state of each tick
+        assert max(system.collector.state) > ticks, "the stand-in stopped after a garbage client"
+        by_ts = {
+            st.timestamp: st for st in system.collector.state.copy().values()
+        }  # the Zenoh state of each tick
         garbage = None
         for _ in range(20):  # metrics are refreshed every 250 ticks (0.5 s)
             reply = system.status("robot", 1.0)

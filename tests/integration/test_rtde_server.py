@@ -17,12 +17,12 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from common import types as T
-from common.config import Config
-from common.types import RobotState, SpeedJ
-from services.robot.rtde import RtdeCore
-from services.robot.rtde_server import RtdeServer
 from tests.integration import procs
+from upaa.common.config import Config
+from upaa.common.wire import messages as T
+from upaa.common.wire.messages import RobotState, SpeedJ
+from upaa.services.robot.core import RtdeCore
+from upaa.services.robot.rtde_server import RtdeServer
 
 # ur_rtde 1.6.5's RTDEReceiveInterface(hostname, frequency, variables, verbose, use_upper_range_registers,
 # rt_priority) has no port argument: it always dials 30004. Its constructor holds the GIL while it waits
@@ -96,7 +96,7 @@ def synthetic(k: int) -> RobotState:
 
 def pointmass_core(server: RtdeServer) -> Callable[[int], RobotState]:
     """The real RtdeCore + pointmass plant pushing the box along +Y; vetoed 150 ticks after a client came."""
-    from services.robot.plants.pointmass import PointmassPlant
+    from upaa.services.robot.sim.pointmass import PointmassPlant
 
     cfg = Config()
     core = RtdeCore(PointmassPlant(cfg), cfg)

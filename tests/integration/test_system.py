@@ -8,14 +8,14 @@ import time
 import numpy as np
 import pytest
 
-from common import messages
-from common.config import load_config
-from common.types import Limits, RobotState, SpeedJ
-from services import tools
-from services.sim import first_divergence, run_inprocess
-from services.up import System, run_distributed
 from tests.integration import procs
 from tests.integration.stalls import retry_stalls
+from upaa.common.config import load_config
+from upaa.common.wire import codec
+from upaa.common.wire.messages import Limits, RobotState, SpeedJ
+from upaa.services.runs.distributed import System, run_distributed
+from upaa.services.runs.inprocess import first_divergence, run_inprocess
+from upaa.services.shell import client as tools
 
 pytestmark = pytest.mark.integration
 
@@ -45,8 +45,8 @@ def wait_until(system: System, predicate, timeout_s: float, what: str):
 
 
 def newest(system: System) -> tuple[RobotState, float]:
-    k = max(system.rec.state)
-    return system.rec.state[k], system.rec.state_t[k]
+    k = max(system.collector.state)
+    return system.collector.state[k], system.collector.state_t[k]
 
 
 def first_stopped_after(system: System, t0: float):
@@ -59,7 +59,7 @@ def first_stopped_after(system: System, t0: float):
     figure leaves out how long the stopped state took to reach this process (up to seconds on a
     loaded CI machine).
     """
-    states, arrivals = dict(system.rec.state), dict(system.rec.state_t)
+    states, arrivals = dict(system.collector.state), dict(system.collector.state_t)
     start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
     for k in sorted(states):
         t = start + states[k].timestamp
@@ -95,10 +95,10 @@ def moving_system(mode="realtime", attempts: int = 3):
 
 
 def pushing_or_stale(system: System) -> bool:
-    veto = system.rec.veto()
+    veto = system.collector.veto()
     if veto is not None and veto.veto_reason.startswith("stale_"):
         raise StaleStart(veto.veto_reason)
-    return bool(system.rec.state) and speed(newest(system)[0]) > 0.03
+    return bool(system.collector.state) and speed(newest(system)[0]) > 0.03
 
 
 @pytest.mark.parametrize("env", ["pointmass", "mujoco"])
@@ -192,7 +192,7 @@ def estimator_killed() -> Limits:
         assert t1 - t0 <= 0.100, f"fallback after {1e3 * (t1 - t0):.1f} ms"
         time.sleep(0.5)
         assert all(c.alive() for c in system.children if c.name != "estimator")
-        return system.rec.limits[max(system.rec.limits)]
+        return system.collector.limits[max(system.collector.limits)]
     finally:
         system.close()
 
@@ -210,15 +210,15 @@ class system_without:  # noqa: N801 - reads as a phrase at the call site
 
 def garbage_payloads(n_joints: int) -> list[bytes]:
     bad_state = RobotState(0.0, 1, *[np.zeros(n_joints + 4)] * 2, *[np.zeros(6)] * 3)
-    nan_speedj = messages.encode(SpeedJ(1, np.zeros(n_joints), 1.0)).replace(
+    nan_speedj = codec.encode(SpeedJ(1, np.zeros(n_joints), 1.0)).replace(
         b"\x00" * 8, b"\x00\x00\x00\x00\x00\x00\xf8\x7f", 1
     )
     return [
         os.urandom(64),  # random bytes
-        messages.encode(bad_state),  # wrong shapes
+        codec.encode(bad_state),  # wrong shapes
         nan_speedj,  # a NaN inside a valid-looking command
         b"\x92\x01\x02",  # msgpack, but not a map
-        messages.encode(Limits(1, np.full(7, np.nan), 1.0, 1.0, 1.0)),  # NaN and a wrong length
+        codec.encode(Limits(1, np.full(7, np.nan), 1.0, 1.0, 1.0)),  # NaN and a wrong length
         bytes(100_000),  # over the 64 KiB limit: rejected before decoding
     ]
 
@@ -263,8 +263,8 @@ def test_malformed_payloads_change_nothing():
 
 ORPHAN_SCRIPT = """
 import os, sys, time
-from common.config import load_config
-from services.up import System
+from upaa.common.config import load_config
+from upaa.services.runs.distributed import System
 system = System(load_config(overrides=['robot.env="pointmass"']), "lockstep").__enter__()
 time.sleep(3)
 print(" ".join(str(c.proc.pid) for c in system.children), flush=True)
@@ -311,9 +311,9 @@ def test_no_child_outlives_a_killed_orchestrator():
 
 PROCS_ORPHAN_SCRIPT = """
 import os
-from common import zenoh_config
+from upaa.services.shell import zenoh_config
 from tests.integration import procs
-child = procs.start_module("services.cli", "run", "router", "--port", str(zenoh_config.free_port()))
+child = procs.start_module("upaa", "run", "router", "--port", str(zenoh_config.free_port()))
 child.wait_for_line("router listening", timeout_s=30)
 print(child.pid, flush=True)
 os.kill(os.getpid(), 9)

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import messages, zenoh_config
-from common.keys import Keys
-from common.types import Lifecycle, RobotState
-from services import tools
 from tests.integration import procs
+from upaa.common.wire import codec
+from upaa.common.wire.keys import Keys
+from upaa.common.wire.messages import Kill, Lifecycle, RobotState, Status
+from upaa.services.shell import client as tools
+from upaa.services.shell import zenoh_config
 
 pytestmark = pytest.mark.integration
 KEYS = Keys("itest")
@@ -33,7 +34,7 @@ def _exchange(pub_s: zenoh.Session, sub_s: zenoh.Session, key: str, n: int = 20)
     sub = sub_s.declare_subscriber(key, lambda s: got.put(s))
     pub = pub_s.declare_publisher(
         key,
-        encoding=zenoh.Encoding(messages.ENCODING),
+        encoding=zenoh.Encoding(codec.ENCODING),
         congestion_control=zenoh.CongestionControl.BLOCK,
     )
     try:
@@ -41,7 +42,7 @@ def _exchange(pub_s: zenoh.Session, sub_s: zenoh.Session, key: str, n: int = 20)
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
         for i in range(n):
-            pub.put(messages.encode(_state(i)))
+            pub.put(codec.encode(_state(i)))
         out = []
         while len(out) < n:
             try:
@@ -60,8 +61,8 @@ def test_two_sessions_exchange_through_router(router, mode):
     with zenoh_config.session(cfg) as a, zenoh_config.session(cfg) as b:
         samples = _exchange(a, b, KEYS.state)
     assert len(samples) == 20
-    assert str(samples[0].encoding) == messages.ENCODING
-    decoded = [messages.decode(RobotState, s.payload, n=6) for s in samples]
+    assert str(samples[0].encoding) == codec.ENCODING
+    decoded = [codec.decode(RobotState, s.payload, n=6) for s in samples]
     assert [d.seq for d in decoded] == list(range(20))
 
 
@@ -115,7 +116,7 @@ def test_liveliness_token_lost_on_sigkill(router, mode):
 
 def test_router_stops_cleanly_and_leaves_nothing():
     port = zenoh_config.free_port()
-    child = procs.start_module("services.router", "--port", str(port))
+    child = procs.start_module("upaa.services.shell.router", "--port", str(port))
     try:
         child.wait_for_line(r"^router listening on tcp/127\.0\.0\.1:\d+$", timeout_s=15)
         assert child.group_alive()
@@ -142,13 +143,13 @@ def test_tools_against_router(router):
     cfg = zenoh_config.build("peer", connect=[router])
     with zenoh_config.session(cfg) as s:
         keys = Keys("itest")
-        answer = messages.Status("robot", Lifecycle.READY, 7, 1, 0, "", "h", str(s.zid()))
+        answer = Status("robot", Lifecycle.READY, 7, 1, 0, "", "h", str(s.zid()))
         q = s.declare_queryable(
             keys.status("robot"),
             lambda query: query.reply(
                 keys.status("robot"),
-                messages.encode(answer),
-                encoding=zenoh.Encoding(messages.ENCODING),
+                codec.encode(answer),
+                encoding=zenoh.Encoding(codec.ENCODING),
             ),
         )
         token = s.liveliness().declare_token(keys.alive("robot"))
@@ -160,7 +161,7 @@ def test_tools_against_router(router):
             pub = s.declare_publisher(keys.state)
             seq = 0
             while not stop.is_set():
-                pub.put(messages.encode(_state(seq)))
+                pub.put(codec.encode(_state(seq)))
                 seq += 1
                 time.sleep(0.01)
             pub.undeclare()
@@ -184,7 +185,7 @@ def test_tools_against_router(router):
             t_before = time.monotonic()
             sent = tools.kill(router, "itest", reason="test")
             assert sent.matched
-            got = messages.decode(messages.Kill, kills.get(timeout=5).payload)
+            got = codec.decode(Kill, kills.get(timeout=5).payload)
             assert got.reason == "test" and t_before <= got.t_monotonic <= time.monotonic()
             assert tools.reset(router, "itest").message["s"] == "reset"
         finally:
@@ -199,7 +200,7 @@ def test_a_service_with_no_router_gives_up_with_one_line():
     """A peer opens with nothing at its endpoint; the service must not wait out the 60 s peer timeout."""
     endpoint = zenoh_config.endpoint(zenoh_config.free_port())
     t0 = time.monotonic()
-    argv = [sys.executable, "-m", "services.cli", "run", "supervisor", "--connect", endpoint]
+    argv = [sys.executable, "-m", "upaa", "run", "supervisor", "--connect", endpoint]
     done = subprocess.run(argv, cwd=procs.REPO, capture_output=True, text=True, timeout=60)
     assert done.returncode == 1, done.stderr
     assert f"no router at {endpoint} took this peer's link" in done.stderr.strip().splitlines()[-1]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.config import load_config
-from services.sim import run_inprocess
+from upaa.common.config import load_config
+from upaa.services.runs.inprocess import run_inprocess
 
 G = 9.81
 MASS, MU = 2.0, 0.3

@@ -8,10 +8,11 @@ import subprocess
 
 import pytest
 
-from common import zenoh_config, zenoh_security
-from common.config import ENV_PREFIX, load_config
-from services.cli import build_parser
 from tests.compose_file import COMPOSE, REPO, env_of, load, local_path
+from upaa.common.config import ENV_PREFIX, load_config
+from upaa.services.cli import build_parser
+from upaa.services.shell import security as zenoh_security
+from upaa.services.shell import zenoh_config
 
 pytest.importorskip("yaml")
 SERVICES = ("robot", "controller", "supervisor", "estimator")
@@ -126,9 +127,9 @@ def test_dockerfile_slim_nonroot_and_no_secrets():
     user = re.findall(r"^USER (\S+)", text, re.M)
     assert user and user[-1].split(":")[0] not in ("root", "0")
     assert re.search(r"^RUN pip install \.", text, re.M)
-    for src in re.findall(r"^COPY (.+) \S+$", text, re.M):
-        for path in src.split():
-            assert (REPO / path).exists(), path
+    copied = {path for src in re.findall(r"^COPY (.+) \S+$", text, re.M) for path in src.split()}
+    assert all((REPO / path).exists() for path in copied), copied
+    assert {"pyproject.toml", "setup.py", "upaa", "common", "services"} <= copied  # all `pip install .` needs
     assert "secrets" not in re.sub(r"#.*", "", text)
     assert "deploy/secrets" in (REPO / ".dockerignore").read_text().split()
 

@@ -5,28 +5,27 @@ import math
 import numpy as np
 import pytest
 
-from common import adaptation, admittance, damping, power_bound, sliding, tank, valve, wrench
-from common.config import TankConfig
-from common.reference import reference_at
-from common.shaping import cosine_band
+from upaa.common.config import TankConfig
+from upaa.common.law import adaptation, admittance, power_bound, tank, valve, wrench
+from upaa.common.law.reference import reference_at
 
 
 def test_eq4_eq5_pose_and_sliding_error():
-    x_err = sliding.pose_error(np.array([1.0, 0.5]), np.array([0.9, 0.7]))
+    x_err = admittance.pose_error(np.array([1.0, 0.5]), np.array([0.9, 0.7]))
     np.testing.assert_allclose(x_err, [0.1, -0.2])
     # eps = xdot_err + delta x_err = 0.2 + 5 * 0.1 and -0.1 + 5 * -0.2
-    np.testing.assert_allclose(sliding.sliding_error(x_err, np.array([0.2, -0.1]), 5.0), [0.7, -1.1])
+    np.testing.assert_allclose(admittance.sliding_error(x_err, np.array([0.2, -0.1]), 5.0), [0.7, -1.1])
 
 
 def test_eq7_both_damping_variants():
     kp, m = np.array([16.0, 20.0]), np.array([4.0, 7.0])
-    np.testing.assert_allclose(damping.damping(kp, m, "paper"), [8.0, 2 * math.sqrt(20)])
-    np.testing.assert_allclose(damping.damping(kp, m, "critical"), [16.0, 2 * math.sqrt(140)])
+    np.testing.assert_allclose(admittance.damping_kd(kp, m, "paper"), [8.0, 2 * math.sqrt(20)])
+    np.testing.assert_allclose(admittance.damping_kd(kp, m, "critical"), [16.0, 2 * math.sqrt(140)])
     # the paper's form on Table I's M = 7 kg is a damping ratio of 1/sqrt(7), underdamped
-    zeta = damping.damping(kp, m, "paper")[1] / (2 * math.sqrt(20 * 7))
+    zeta = admittance.damping_kd(kp, m, "paper")[1] / (2 * math.sqrt(20 * 7))
     assert zeta == pytest.approx(1 / math.sqrt(7))
     with pytest.raises(ValueError, match="paper"):
-        damping.damping(kp, m, "other")
+        admittance.damping_kd(kp, m, "other")
 
 
 def test_eq8_split_into_active_part_and_dissipation():
@@ -77,13 +76,13 @@ def test_tank_flows_eq17_and_phi_gates_every_inflow():
 
 def test_tank_integrates_T_within_its_bounds():
     cfg = TankConfig(initial_j=10.0, t_min_j=1.0, t_max_j=20.0, alpha_band_j=2.0, phi_band_j=2.0)
-    step = tank.integrate(10.0, tank.TankFlows(drawn_j=3.0, offered_j=0.5), cfg)
+    step = tank.apply_flows(10.0, tank.TankFlows(drawn_j=3.0, offered_j=0.5), cfg)
     assert step.tank_energy_j == pytest.approx(7.5)
     assert (step.alpha, step.phi) == (1.0, 1.0)
-    full = tank.integrate(19.5, tank.TankFlows(0.0, 5.0), cfg)
+    full = tank.apply_flows(19.5, tank.TankFlows(0.0, 5.0), cfg)
     assert full.tank_energy_j == pytest.approx(20.0) and full.accepted_j == pytest.approx(0.5)
     assert full.phi == 0.0
-    empty = tank.integrate(1.2, tank.TankFlows(5.0, 0.0), cfg)
+    empty = tank.apply_flows(1.2, tank.TankFlows(5.0, 0.0), cfg)
     assert empty.tank_energy_j == pytest.approx(1.0) and empty.alpha == 0.0
     assert tank.alpha_of(2.0, cfg) == pytest.approx(0.5)  # middle of the band [1, 3]
     assert tank.phi_of(19.0, cfg) == pytest.approx(0.5)  # middle of the band [18, 20]
@@ -91,11 +90,11 @@ def test_tank_integrates_T_within_its_bounds():
 
 def test_shaping_band_is_smooth_and_monotone():
     u = np.linspace(-0.5, 1.5, 2001)
-    s = np.array([cosine_band(v) for v in u])
+    s = np.array([tank.cosine_band(v) for v in u])
     assert s[0] == 0.0 and s[-1] == 1.0
     assert np.all(np.diff(s) >= 0.0)
     assert np.max(np.abs(np.diff(s))) < 2e-3  # no jumps: the steepest step is pi/2 * du
-    assert cosine_band(0.5) == pytest.approx(0.5)
+    assert tank.cosine_band(0.5) == pytest.approx(0.5)
 
 
 GAINS = adaptation.AdaptationGains(
@@ -157,7 +156,7 @@ def test_eq22_stays_within_p_min_and_p_max():
 def test_eq2_semi_implicit_euler_and_its_energy_residual():
     s = admittance.AdmittanceState(np.array([0.0]), np.array([0.2]))
     f_c, f_e, m, dt = np.array([3.0]), np.array([-1.0]), np.array([7.0]), 0.002
-    nxt = admittance.integrate(s, f_c, f_e, m, dt)
+    nxt = admittance.euler_step(s, f_c, f_e, m, dt)
     assert nxt.xdot[0] == pytest.approx(0.2 + dt * 2.0 / 7.0)
     assert nxt.x[0] == pytest.approx(dt * nxt.xdot[0])
     dh = admittance.kinetic_energy(nxt.xdot, m) - admittance.kinetic_energy(s.xdot, m)
@@ -165,7 +164,7 @@ def test_eq2_semi_implicit_euler_and_its_energy_residual():
 
 
 def test_reference_constant_velocity_and_back_and_forth():
-    from common.config import TaskConfig
+    from upaa.common.config import TaskConfig
 
     task = TaskConfig(speed=0.1, distance=1.0, axis=1)
     r = reference_at(task, np.zeros(3), 4.0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from services.cli import main
+from upaa.services.cli import main
 
 PM = ["--env", "pointmass", "--quiet"]
 SHORT = ["--set", "task.distance=0.3"]
@@ -105,18 +105,15 @@ def test_sweep(tmp_path, figures):
     check_manifest(out, ["headroom_m1_mu0.3", "headroom_m2_mu0.3"])
 
 
-def test_distributed_without_services_up_fails_clearly(tmp_path, capsys, monkeypatch):
-    import sys
-
-    monkeypatch.setitem(sys.modules, "services.up", None)  # as if the module did not exist
-    out = tmp_path / "dist"
-    assert main(["experiment", "pushing", "--out", str(out), *PM, *SHORT, "--distributed"]) == 2
-    assert "services.up.run_distributed" in capsys.readouterr().err
+def test_a_bad_argument_fails_clearly_and_marks_the_manifest(tmp_path, capsys):
+    out = tmp_path / "bad"
+    assert main(["experiment", "sweep", "--out", str(out), *PM, "--masses", "1,heavy"]) == 2
+    assert "expected comma-separated numbers, got '1,heavy'" in capsys.readouterr().err
     assert json.loads((out / "manifest.json").read_text())["status"] == "failed"
 
 
 def test_interrupt_keeps_finished_runs(tmp_path, monkeypatch):
-    import services.experiments.base as base
+    import upaa.services.experiments.base as base
 
     real, calls = base.run_inprocess, []
 

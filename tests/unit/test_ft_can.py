@@ -14,12 +14,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common import ft_can
-from common.config import FtConfig
-from common.ft_can import FORCE_LSB_N, INT16_MAX, TORQUE_LSB_NM, FtCanDecoder, Reject
-from common.types import RobotState
-from services.controller.ft_source import CanFtSource, RtdeFtSource, make_ft_source
-from services.robot.ft_can_sensor import FtCanSensor
+from upaa.common.config import FtConfig
+from upaa.common.wire import can_frames as ft_can
+from upaa.common.wire.can_frames import FORCE_LSB_N, INT16_MAX, TORQUE_LSB_NM, FtCanDecoder, Reject
+from upaa.common.wire.messages import RobotState
+from upaa.services.controller.ft_source import CanFtSource, RtdeFtSource, make_ft_source
+from upaa.services.robot.sim.ft_can_sensor import FtCanSensor
 
 F_MAX, T_MAX = INT16_MAX * FORCE_LSB_N, INT16_MAX * TORQUE_LSB_NM
 FORCE = st.floats(-F_MAX, F_MAX)

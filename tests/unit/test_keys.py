@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from common.keys import SERVICES, Keys
+from upaa.common.wire.keys import SERVICES, Keys
 
 
 def test_every_key():

@@ -8,15 +8,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from common import ik
-from common.config import Config
-from common.kinematics import CartesianKinematics, Ur10eKinematics
-from services.robot.plants import ur10e_model as urm
+from upaa.common.config import Config
+from upaa.common.model import ik
+from upaa.common.model import ur10e as urm
+from upaa.common.model.kinematics import CartesianKinematics, Ur10eKinematics
+from upaa.services.robot.sim import scene as sim_scene
 
 
 @pytest.fixture(scope="module")
 def scene():
-    xml = urm.mjcf(Config())
+    xml = sim_scene.mjcf(Config())
     model = mujoco.MjModel.from_xml_string(xml)
     return xml, model, mujoco.MjData(model)
 
@@ -63,17 +64,30 @@ def test_flange_at_zero_is_the_dh_result(scene):
     assert np.abs(urm.dh_flange(np.zeros(6))[:3, 3] - expected).max() < 1e-12
 
 
+def test_the_arm_alone_gives_the_scenes_kinematics_to_the_bit(scene):
+    """The controller builds its model from the arm's MJCF; the plant's scene holds the same arm."""
+    arm, in_scene = Ur10eKinematics(), Ur10eKinematics(scene[0])
+    assert arm.model.nq == in_scene.model.nq == 6
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        a, b = arm.evaluate(q), in_scene.evaluate(q)
+        assert np.array_equal(a.p, b.p) and np.array_equal(a.R, b.R) and np.array_equal(a.J, b.J)
+    assert not np.array_equal(arm.evaluate(np.zeros(6)).p, arm.evaluate(np.full(6, 0.1)).p)  # q matters
+
+
 def test_ik_follows_the_whole_push_line_from_home():
     cfg = Config()
+    c = cfg.controller
     kin = Ur10eKinematics()
-    q = np.array(urm.HOME_Q)
+    q = np.array(sim_scene.HOME_Q)
     p0, R0 = kin.forward(q)
     dt, v = cfg.robot.dt_s, np.array([0.0, cfg.task.speed, 0.0])
     n = int(round(cfg.task.distance / cfg.task.speed / dt))
     pos_err = rot_err = 0.0
     s_min, q_lo, q_hi = np.inf, q.copy(), q.copy()
     for k in range(n):
-        res = ik.solve_cfg(kin, q, v, p0 + v * k * dt, R0, cfg.controller)
+        res = ik.solve(kin, q, v, p0 + v * k * dt, R0, c.ik_damping, c.ik_pos_gain, c.ik_rot_gain)
         assert res.scale == 1.0  # 0.1 m/s never needs the joint speed limits
         q = q + res.qd * dt
         p, R = kin.forward(q)
@@ -92,7 +106,7 @@ def test_ik_follows_the_whole_push_line_from_home():
 
 def test_ik_scales_uniformly_to_the_speed_limits():
     kin = Ur10eKinematics()
-    q = np.array(urm.HOME_Q)
+    q = np.array(sim_scene.HOME_Q)
     p, R = kin.forward(q)
     res = ik.solve(kin, q, np.array([0.0, 5.0, 0.0]), p, R)
     assert res.scale < 1.0
@@ -113,7 +127,7 @@ def test_cartesian_kinematics():
 
 def test_fk_and_jacobian_are_cheap():
     kin = Ur10eKinematics()
-    q = np.array(urm.HOME_Q)
+    q = np.array(sim_scene.HOME_Q)
     kin.evaluate(q)
     n = 2000
     t0 = time.perf_counter()

@@ -13,8 +13,22 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import messages as M
-from common.types import Lifecycle, Limits, PPlus, RobotState, SpeedJ, Telemetry
+from upaa.common.wire import codec as M
+from upaa.common.wire.messages import (
+    Kill,
+    Lifecycle,
+    Limits,
+    PPlus,
+    Reset,
+    RobotState,
+    SpeedJ,
+    Status,
+    Stop,
+    Telemetry,
+    Truth,
+    Veto,
+)
+from upaa.services.shell import rejects
 
 FIN = st.floats(allow_nan=False, allow_infinity=False)
 UNIT = st.floats(0.0, 1.0)
@@ -61,13 +75,13 @@ STRATEGIES = {
     Limits: st.builds(Limits, SEQ, arr(6, POS), UNIT, UNIT, FIN, LIFE, st.booleans(), TEXT),
     PPlus: st.builds(PPlus, SEQ, arr(3, POS)),
     Telemetry: telemetry(),
-    M.Stop: st.builds(M.Stop, SEQ, TEXT),
-    M.Veto: st.builds(M.Veto, SEQ, TEXT, FIN),
-    M.Kill: st.builds(M.Kill, FIN, TEXT, TEXT),
-    M.Reset: st.builds(M.Reset, FIN, TEXT),
-    M.Truth: st.builds(M.Truth, SEQ, arr(3)),
-    M.Status: st.builds(
-        M.Status,
+    Stop: st.builds(Stop, SEQ, TEXT),
+    Veto: st.builds(Veto, SEQ, TEXT, FIN),
+    Kill: st.builds(Kill, FIN, TEXT, TEXT),
+    Reset: st.builds(Reset, FIN, TEXT),
+    Truth: st.builds(Truth, SEQ, arr(3)),
+    Status: st.builds(
+        Status,
         TEXT,
         LIFE,
         SEQ,
@@ -116,12 +130,12 @@ def sample(cls):
             1.5,
             False,
         ),
-        M.Stop: M.Stop(3, "test"),
-        M.Veto: M.Veto(3, "power_margin", 12.5),
-        M.Kill: M.Kill(12.5, "cli", "operator"),
-        M.Reset: M.Reset(12.5, "cli"),
-        M.Truth: M.Truth(3, np.zeros(3)),
-        M.Status: M.Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid", {"p50_us": 210.0}),
+        Stop: Stop(3, "test"),
+        Veto: Veto(3, "power_margin", 12.5),
+        Kill: Kill(12.5, "cli", "operator"),
+        Reset: Reset(12.5, "cli"),
+        Truth: Truth(3, np.zeros(3)),
+        Status: Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid", {"p50_us": 210.0}),
     }[cls]
 
 
@@ -287,14 +301,14 @@ def test_msgpack_limits_and_garbage():
     for payload in (
         b"\xdd\xff\xff\xff\xff",
         pack(msgpack.ExtType(1, b"x")),
-        M.encode(sample(M.Stop)) + b"\x00",
+        M.encode(sample(Stop)) + b"\x00",
         pack({1: 2}),
         b"\x91" * 5000 + b"\x00",
         pack("x" * 100),
         pack({"s": "stop", "v": 1, "seq": 1, "reason": "x" * (M.MAX_STR + 1)}),
     ):
         with pytest.raises(M.DecodeError):
-            M.decode(M.Stop, payload)
+            M.decode(Stop, payload)
 
 
 @pytest.mark.parametrize(
@@ -318,9 +332,9 @@ def test_msgpack_limits_and_garbage():
         (RobotState, "safety_status_bits", -1),
         (RobotState, "safety_status_bits", 2**32),
         (RobotState, "robot_mode", 2**31),
-        (M.Status, "lifecycle", 7),
-        (M.Status, "ticks", -1),
-        (M.Truth, "seq", -1),
+        (Status, "lifecycle", 7),
+        (Status, "ticks", -1),
+        (Truth, "seq", -1),
     ],
 )
 def test_out_of_range(cls, name, value):
@@ -341,7 +355,7 @@ def test_zbytes_payload_accepted():
 
 def test_rate_limited_log(caplog):
     now = [0.0]
-    log = M.RateLimitedLog("state", interval_s=5.0, clock=lambda: now[0])
+    log = rejects.RateLimitedLog("state", interval_s=5.0, clock=lambda: now[0])
     with caplog.at_level(logging.WARNING, logger="upaa.messages"):
         logged = []
         for i in range(100):
@@ -353,9 +367,9 @@ def test_rate_limited_log(caplog):
 
 
 def test_try_decode_counts_and_returns_none():
-    log = M.RateLimitedLog("limits")
-    assert M.try_decode(Limits, b"junk", log) is None
-    assert M.try_decode(Limits, M.encode(sample(Limits)), log, m=6) is not None
+    log = rejects.RateLimitedLog("limits")
+    assert rejects.try_decode(Limits, b"junk", log) is None
+    assert rejects.try_decode(Limits, M.encode(sample(Limits)), log, m=6) is not None
     assert log.count == 1
 
 

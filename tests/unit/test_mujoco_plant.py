@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from common import ik
-from common.config import Config
-from common.kinematics import Ur10eKinematics
-from services.robot.plants.human import human_force
-from services.robot.plants.mujoco_ur10e import MujocoUr10ePlant
+from upaa.common.config import Config
+from upaa.common.model import ik
+from upaa.common.model.kinematics import Ur10eKinematics
+from upaa.services.robot.sim.human import human_force
+from upaa.services.robot.sim.mujoco_plant import MujocoUr10ePlant
 
 G = 9.81
 DT = 0.002

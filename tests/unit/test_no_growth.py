@@ -6,11 +6,10 @@ import tracemalloc
 
 import numpy as np
 
-from common.config import load_config
-from common.kinematics import CartesianKinematics
-from common.types import Lifecycle, Limits, RobotState
-from services.controller.core import ControllerCore
-from services.robot.backends import make_controller_kinematics
+from upaa.common.config import load_config
+from upaa.common.model.kinematics import CartesianKinematics
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState
+from upaa.services.controller.core import ControllerCore
 
 TICKS = 100_000
 WARMUP = 2_000  # tare, start-up and the first caches, before the baseline is taken
@@ -20,9 +19,8 @@ MU_M_G = 0.3 * 2.0 * 9.81  # the default box's Coulomb friction [N]
 
 def test_controller_core_does_not_grow_over_1e5_ticks():
     cfg = load_config(overrides=['robot.env="pointmass"', "task.back_and_forth=true", "task.distance=0.5"])
-    kin, ik, n = make_controller_kinematics(cfg)
-    assert isinstance(kin, CartesianKinematics)
-    core = ControllerCore(cfg, kin, ik)
+    core = ControllerCore.for_robot(cfg)
+    assert isinstance(core.kin, CartesianKinematics)
     dt, axis = cfg.robot.dt_s, cfg.task.axis
     limits = Limits(0, np.full(3, 0.4), 1.0, 1.0, 25.0, Lifecycle.RUNNING)
     q, qd = np.array([-1.18, -0.29, 0.06]), np.zeros(3)

@@ -4,10 +4,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import admittance, tank
-from common.config import load_config
-from common.types import Lifecycle, Limits, RobotState
-from services.controller.core import ControllerCore
+from upaa.common.config import load_config
+from upaa.common.law import admittance, tank
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState
+from upaa.services.controller.core import ControllerCore
 
 DT = 0.002
 
@@ -80,7 +80,7 @@ def test_valve_gain_and_tank_bounds(inp):
     braking = tel.p < 0
     assert np.all(tel.gamma_star[braking] == 1.0)  # braking power is never scaled
     flows = tank.TankFlows(tel.drawn_j, tel.stored_j)
-    nxt = tank.integrate(limits.tank_energy_j, flows, cfg.tank)
+    nxt = tank.apply_flows(limits.tank_energy_j, flows, cfg.tank)
     assert cfg.tank.t_min_j - 1e-12 <= nxt.tank_energy_j <= cfg.tank.t_max_j + 1e-12
     # the draw never takes the tank below T- inside the tick
     assert limits.tank_energy_j - tel.drawn_j >= cfg.tank.t_min_j - 1e-12
@@ -99,7 +99,7 @@ def test_discrete_passivity_eq18(inp):
     mass = np.asarray(cfg.controller.mass_kg[:3])
     h0 = admittance.kinetic_energy(tel.xdot, mass)
     h1 = admittance.kinetic_energy(core.adm.xdot, mass)
-    t1 = tank.integrate(
+    t1 = tank.apply_flows(
         limits.tank_energy_j, tank.TankFlows(tel.drawn_j, tel.stored_j), cfg.tank
     ).tank_energy_j
     force = tel.w_c_star + tel.w_ext

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from common.config import load_config
-from services.sim import run_inprocess
+from upaa.common.config import load_config
+from upaa.services.runs.inprocess import run_inprocess
 
 G = 9.81
 # 60 s at 0.1 m/s; the 5 kg, mu 0.6 push draws about 3.5 W, 210 J: size the tank for it
@@ -64,7 +64,7 @@ def test_headroom_p_plus_converges_to_the_power_the_task_needs(mass, mu):
 
 
 def test_literal_law_stays_partly_saturated():
-    """ERRATA.md: under Table I, eq. (22) as printed settles only where (1 - gamma)|eps| = 0.825."""
+    """docs/paper.md: under Table I, eq. (22) as printed settles only where (1 - gamma)|eps| = 0.825."""
     s = run("upaa", 'controller.p_plus_law="literal"', *LONG).summary
     assert s["mean_gamma_last_2s"] < 0.5
     assert s["median_abs_eps"] > 0.5

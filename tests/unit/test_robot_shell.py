@@ -12,23 +12,23 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common import zenoh_config
-from common.config import load_config
-from common.keys import Keys
-from common.messages import Truth
-from common.types import Lifecycle, Limits, RobotState, SpeedJ
-from services.node import Arrival
-from services.robot import backends
-from services.robot.backends import Robot, make_robot
-from services.robot.service import RobotShell
-from services.robot.ur_adapter import N_JOINTS
 from tests.unit.test_ur_adapter import QD, FakeControl, FakeReceive, fake_ur
+from upaa.common.config import load_config
+from upaa.common.wire.keys import Keys
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Truth
+from upaa.services.robot import backends
+from upaa.services.robot.backends import Robot, make_robot
+from upaa.services.robot.service import RobotShell
+from upaa.services.robot.sim import make_plant
+from upaa.services.robot.ur import N_JOINTS
+from upaa.services.shell import zenoh_config
+from upaa.services.shell.node import Arrival
 
 CONTROLLER = "controller-zid"
 
 
 class FakeNode:
-    """What RobotShell uses of services.node.Node, with every publication kept per key."""
+    """What RobotShell uses of upaa.services.shell.node.Node, with every publication kept per key."""
 
     def __init__(self, cfg, mode: str = "realtime") -> None:
         self.cfg, self.mode, self.keys = cfg, mode, Keys(cfg.robot.id)
@@ -148,12 +148,12 @@ def test_the_registry_picks_the_core_by_robot_env(monkeypatch) -> None:
     sim = make_robot(load_config(overrides=['robot.env="pointmass"']))
     assert sim.simulated and sim.n_joints == 3 and sim.truth is not None
     calls = []
-    monkeypatch.setattr("services.robot.ur_adapter.connect", lambda cfg: calls.append(cfg) or _Adapter())
+    monkeypatch.setattr("upaa.services.robot.ur.connect", lambda cfg: calls.append(cfg) or _Adapter())
     ur = make_robot(load_config(overrides=['robot.env="ur"', 'robot.ur_host="10.0.0.2"']))
     assert not ur.simulated and ur.truth is None and ur.n_joints == 6
     assert calls[0].robot.ur_host == "10.0.0.2"
     with pytest.raises(ValueError, match="no simulated plant"):
-        backends.make_backend(load_config(overrides=['robot.env="ur"']))
+        make_plant(load_config(overrides=['robot.env="ur"']))
 
 
 class _Adapter:
@@ -198,7 +198,7 @@ def test_rtde_port_in_use_is_a_clear_error() -> None:
 def test_run_robot_ur_unreachable_fails_fast_with_one_line() -> None:
     t0 = time.monotonic()
     p = subprocess.run(
-        [sys.executable, "-m", "services.cli", "run", "robot-ur", "--set", 'robot.ur_host="127.0.0.1"',
+        [sys.executable, "-m", "upaa", "run", "robot-ur", "--set", 'robot.ur_host="127.0.0.1"',
          "--connect", "tcp/127.0.0.1:9"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from common import types as T
-from common.config import Config
-from common.types import SpeedJ
-from services.robot.plants.mujoco_ur10e import MujocoUr10ePlant
-from services.robot.plants.pointmass import PointmassPlant
-from services.robot.rtde import RtdeCore
+from upaa.common.config import Config
+from upaa.common.wire import messages as T
+from upaa.common.wire.messages import SpeedJ
+from upaa.services.robot.core import RtdeCore
+from upaa.services.robot.sim.mujoco_plant import MujocoUr10ePlant
+from upaa.services.robot.sim.pointmass import PointmassPlant
 
 DT = 0.002
 STOP_DECEL = 15.0  # robot.protective_stop_decel default [rad/s^2]

@@ -1,11 +1,11 @@
-"""services.node.run_service: exit codes and the session always closed (a stand-in node, no Zenoh)."""
+"""shell.node.run_service: exit codes and the session always closed (a stand-in node, no Zenoh)."""
 
 import logging
 import threading
 
 import pytest
 
-from services.node import DeadlockError, PeersNotReady, run_service
+from upaa.services.shell.node import DeadlockError, PeersNotReady, run_service
 
 
 class StandInNode:

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from common import types as T
-from common.config import Config
-from common.types import SpeedJ
-from services.robot.rtde_server import RtdeServer
-from services.robot.ur_adapter import RECEIVE_VARIABLES, UrAdapter, UrConnectionError, connect, probe_rtde
+from upaa.common.config import Config
+from upaa.common.wire import messages as T
+from upaa.common.wire.messages import SpeedJ
+from upaa.services.robot.rtde_server import RtdeServer
+from upaa.services.robot.ur import RECEIVE_VARIABLES, UrAdapter, UrConnectionError, connect, probe_rtde
 
 QD = [0.1, -0.2, 0.3, 0.0, 0.05, -0.05]
 DECEL = Config().robot.protective_stop_decel  # 15 rad/s^2

@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common.config import load_config
-from services.robot.viewer import Looker
+from upaa.common.config import load_config
+from upaa.services.robot.sim.viewer import Looker
 
 PNG = b"\x89PNG\r\n\x1a\n"
 SHORT = ["--set", "task.distance=0.1", "--quiet"]  # 1 s of pushing
@@ -16,7 +16,7 @@ SHORT = ["--set", "task.distance=0.1", "--quiet"]  # 1 s of pushing
 
 def sim(tmp_path: Path, *args: str, **env: str | None) -> subprocess.CompletedProcess[str]:
     environ = {k: v for k, v in {**os.environ, **env}.items() if v is not None}
-    cmd = [sys.executable, "-m", "services.cli", "sim", "--env", "mujoco", *SHORT, *args]
+    cmd = [sys.executable, "-m", "upaa", "sim", "--env", "mujoco", *SHORT, *args]
     return subprocess.run(cmd, env=environ, capture_output=True, text=True, timeout=300, cwd=tmp_path)
 
 

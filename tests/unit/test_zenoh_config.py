@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from common import zenoh_config as zc
+from upaa.services.shell import zenoh_config as zc
 
 
 def _tree(cfg) -> dict:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import zenoh
 
-from common import zenoh_config as zc
-from common import zenoh_security as zs
+from upaa.services.shell import security as zs
+from upaa.services.shell import zenoh_config as zc
 
 PUTS = {  # key -> the only identities that may put it
     "robot/speedj": {"controller"},
@@ -84,7 +84,7 @@ def test_credentials_from_files(tmp_path):
 def test_router_security_and_a_bad_acl(tmp_path):
     sec = zs.router_security(None, None)
     cfg = zc.build("router", [zc.endpoint(zc.free_port())], **sec)
-    assert cfg.get_json("transport/auth/usrpwd/dictionary_file").strip('"') == str(zs.DEFAULT_USERS)
+    assert cfg.get_json("transport/auth/usrpwd/dictionary_file").strip('"') == str(zs.users_file().resolve())
     bad = tmp_path / "acl.json5"
     bad.write_text("{enabled: true, default_permission: 'allow'}")
     with pytest.raises(zs.SecurityError):

@@ -1,0 +1,1 @@
+"""The controller of the paper, one equation family per module (docs/paper.md gives the reading)."""

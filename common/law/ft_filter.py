@@ -1,0 +1,41 @@
+"""Tare and first-order low-pass filter for the F/T wrench (docs/paper.md, "Axes and the F/T sensor")."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class FtFilter:
+    """Averages samples into the tare until frozen, then low-passes (sample - tare).
+
+    y(k) = y(k-1) + a (u(k) - y(k-1)), a = 1 - exp(-2 pi f_c dt): a first-order low-pass with
+    cut-off f_c [Hz], exact for a zero-order-held input.
+    """
+
+    def __init__(self, size: int, cutoff_hz: float, dt: float, tare_samples: int) -> None:
+        self.a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self.tare_samples = tare_samples
+        self._sum = np.zeros(size)
+        self._count = 0
+        self.tare = np.zeros(size)
+        self.y = np.zeros(size)
+        self.frozen = False
+
+    def add_tare_sample(self, u: np.ndarray) -> None:
+        """Before running: the last tare_samples samples make the tare (a running mean)."""
+        if self._count >= self.tare_samples:
+            self._sum *= (self.tare_samples - 1) / self.tare_samples
+            self._count = self.tare_samples - 1
+        self._sum += u
+        self._count += 1
+        self.tare = self._sum / self._count
+
+    def update(self, u: np.ndarray) -> np.ndarray:
+        """Filter one tared sample; returns the filter state (do not keep a reference)."""
+        self.y += self.a * (u - self.tare - self.y)
+        return self.y
+
+    def reset_output(self) -> None:
+        self.y[:] = 0.0

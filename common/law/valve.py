@@ -1,0 +1,33 @@
+"""Per-axis power valves, eq. (19), and the gain Gamma* = alpha*Gamma actually applied."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def requested_power(xdot: np.ndarray, w_bar: np.ndarray) -> np.ndarray:
+    """p_i = xdot_i * w_bar_i [W]: positive where the active wrench injects power."""
+    return xdot * w_bar
+
+
+def valve_gain(p: np.ndarray, p_plus: np.ndarray) -> np.ndarray:
+    """gamma_i = p_plus_i / p_i if p_i > p_plus_i else 1, eq. (19); braking (p_i <= 0) stays 1."""
+    over = p > p_plus
+    return np.where(over, p_plus / np.where(over, p, 1.0), 1.0)
+
+
+def applied_gain(gamma: np.ndarray, p: np.ndarray, alpha: float, room_j: float, dt: float) -> np.ndarray:
+    """Gamma*: alpha scales only the injecting axes, then the tick's draw is capped at room_j.
+
+    room_j = T - T- is the energy the tank may still give; the draw dt * sum(Gamma*_i p_i) over
+    injecting axes never exceeds it, so the tank never falls below T- inside a tick (docs/paper.md,
+    "Tank rules").
+    """
+    inject = p > 0.0
+    gamma_star = np.where(inject, alpha * gamma, gamma)
+    # the sum over the injecting axes, in index order as np.sum(where=inject) adds (a 3-vector)
+    draw_j = dt * float(sum(v for v, i in zip((gamma_star * p).tolist(), inject.tolist(), strict=True) if i))
+    if draw_j > room_j:
+        scale = max(room_j, 0.0) / draw_j
+        gamma_star = np.where(inject, gamma_star * scale, gamma_star)
+    return gamma_star

@@ -1,0 +1,78 @@
+"""Damped least-squares differential IK: a TCP velocity and pose target to joint velocities."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from upaa.common.config import ControllerConfig
+from upaa.common.model.kinematics import KinState
+
+_DEFAULT = ControllerConfig()  # the [controller] ik_* defaults
+
+try:  # np.linalg.solve's LAPACK gufunc without its Python checks: the same bits (docs/performance.md)
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        x = _umath_linalg.solve1(a, b, signature="dd->d")
+        # anything but a finite answer takes np.linalg.solve's own path (it raises on a singular matrix)
+        return x if np.isfinite(x).all() else np.linalg.solve(a, b)
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _solve = np.linalg.solve
+
+
+class Kinematics(Protocol):
+    n: int
+    qd_max: np.ndarray
+
+    def evaluate(self, q: np.ndarray) -> KinState: ...
+
+
+class IkResult(NamedTuple):
+    qd: np.ndarray  # (n,) joint velocity command [rad/s], within qd_max
+    pos_err: np.ndarray  # (3,) p_des - p [m]
+    rot_err: np.ndarray  # (3,) log3(R_des R^T), base frame [rad]
+    scale: float  # uniform factor applied to respect qd_max (1 = not limited)
+
+
+def solve(
+    kin: Kinematics,
+    q: np.ndarray,
+    v_des: np.ndarray,
+    p_des: np.ndarray,
+    R_des: np.ndarray,
+    damping: float = _DEFAULT.ik_damping,
+    pos_gain: float = _DEFAULT.ik_pos_gain,
+    rot_gain: float = _DEFAULT.ik_rot_gain,
+) -> IkResult:
+    """qd = J^T (J J^T + lambda^2 I)^-1 [v_des + kp (p_des - p); kr log3(R_des R^T)], then scaled.
+
+    damping, pos_gain, rot_gain are controller.ik_damping, ik_pos_gain, ik_rot_gain. The gains
+    close the loop on the pose so integration drift and the damping bias cannot accumulate; the
+    speed limit is met by scaling the whole vector, which keeps the TCP direction.
+    """
+    st = kin.evaluate(q)
+    pos_err = np.asarray(p_des, dtype=float) - st.p
+    rot_err = pin.log3(np.asarray(R_des, dtype=float) @ st.R.T)
+    twist = np.concatenate((np.asarray(v_des, dtype=float) + pos_gain * pos_err, rot_gain * rot_err))
+    J = st.J
+    A = J @ J.T
+    A.flat[::7] += damping * damping  # the diagonal of the 6x6
+    qd = J.T @ _solve(A, twist)
+    ratio = float((np.abs(qd) / kin.qd_max).max())
+    scale = 1.0 / ratio if ratio > 1.0 else 1.0
+    return IkResult(qd * scale, pos_err, rot_err, scale)
+
+
+def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:
+    """solve() with a controller configuration's ik_* gains, as the controller calls it:
+    (q, v_des, p_des, R_des) -> qd."""
+    c = controller
+
+    def qd(q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+        return solve(kin, q, v_des, p_des, R_des, c.ik_damping, c.ik_pos_gain, c.ik_rot_gain).qd
+
+    return qd

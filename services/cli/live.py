@@ -1,0 +1,97 @@
+"""`upaa kill|reset|status|topics|echo|hz`: the tools against a running system."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from upaa.services.cli.auth import add_auth_args, credentials_from
+from upaa.services.cli.options import add_router_args
+
+TOOLS = {
+    "kill": "latch a veto (the kill switch)",
+    "reset": "clear a latched veto",
+    "status": "liveliness and status of every service",
+    "topics": "keys seen, with rates",
+    "echo": "print decoded messages as JSON lines",
+    "hz": "measure a key's rate",
+}
+OPERATOR_TOOLS = ("kill", "reset")  # the operator's identity in secure mode; the rest observe
+
+
+def status_table(rows) -> str:
+    cols = ("service", "alive", "lifecycle", "ticks", "rejected", "deadline_misses", "last_error")
+    lines = [" ".join(f"{c:<12}" for c in cols)]
+    for r in rows:
+        st = r.status or {}
+        cells = [
+            r.service,
+            str(r.alive),
+            *(str(st.get(c, "-")) for c in cols[2:6]),
+            st.get("last_error", r.error or ""),
+        ]
+        lines.append(" ".join(f"{c:<12}" for c in cells))
+    return "\n".join(lines)
+
+
+def cmd_tool(args: argparse.Namespace) -> int:
+    """kill, reset, status, topics, echo and hz against a running system."""
+    import zenoh
+
+    from upaa.services.shell.zenoh_config import join_error
+
+    try:
+        return run_tool(args)
+    except zenoh.ZError as exc:
+        print(f"upaa {args.command}: {join_error(args.router, exc)}", file=sys.stderr)
+        return 1
+
+
+def run_tool(args: argparse.Namespace) -> int:
+    from upaa.services.shell import client
+
+    ep, rid = args.router, args.robot
+    auth = credentials_from(args, "operator" if args.command in OPERATOR_TOOLS else "observer")
+    if args.command == "kill":
+        print(json.dumps(client.kill(ep, rid, reason=args.reason, auth=auth)._asdict()))
+    elif args.command == "reset":
+        print(json.dumps(client.reset(ep, rid, auth=auth)._asdict()))
+    elif args.command == "status":
+        rows = client.status(ep, rid, auth=auth)
+        print(status_table(rows))
+        if args.service == "router":  # the router accepted this session (and these credentials)
+            return 0
+        if args.service:
+            return 0 if any(r.service == args.service and r.alive for r in rows) else 1
+    elif args.command == "topics":
+        for row in client.topics(ep, rid, args.duration, auth=auth):
+            print(f"{row.key:<48} {row.count:>8} {row.rate_hz:>9.1f} Hz")
+    elif args.command == "echo":
+        for line in client.echo_lines(ep, rid, args.key, count=args.count, auth=auth):
+            print(line, flush=True)
+    elif args.command == "hz":
+        r = client.hz(ep, rid, args.key, args.duration, auth=auth)
+        ms = [f"{v * 1e3:.3f}" for v in (r.mean_period_s, r.min_period_s, r.max_period_s)]
+        periods = f"mean {ms[0]}, min {ms[1]}, max {ms[2]}"
+        print(f"{r.key}: {r.rate_hz:.1f} Hz over {r.count} messages (period {periods} ms)")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    for name, text in TOOLS.items():
+        p = sub.add_parser(name, help=text)
+        add_router_args(p)
+        if name == "kill":
+            p.add_argument("--reason", default="operator")
+        if name == "status":
+            p.add_argument("--service", help="exit 1 unless this service (or router) is alive (healthchecks)")
+        if name in ("echo", "hz"):
+            p.add_argument("key", help="e.g. robot/state or upaa/r0/robot/state")
+        if name == "echo":
+            p.add_argument("--count", type=int, help="stop after this many messages")
+        if name in ("topics", "hz"):
+            p.add_argument("--duration", type=float, default=2.0 if name == "topics" else 5.0)
+        add_auth_args(p, "operator" if name in OPERATOR_TOOLS else "observer")
+        p.set_defaults(handler=cmd_tool)

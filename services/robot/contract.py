@@ -1,0 +1,137 @@
+"""The contract both robot cores keep: speedj's checks and expiry, the watchdog, the latched stop, the state.
+
+The stand-in (core.RtdeCore) and the real UR10e (ur.UrAdapter) apply it the same way, so what the
+controller may send and when the arm stops on its own do not depend on which robot runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from upaa.common.config import RobotConfig
+from upaa.common.wire.messages import (
+    NORMAL,
+    PROTECTIVE_STOPPED,
+    ROBOT_MODE_RUNNING,
+    SAFETY_MODE_NORMAL,
+    SAFETY_MODE_REDUCED,
+    RobotState,
+    SafetyCodes,
+    SpeedJ,
+)
+
+MOVING_SAFETY_MODES = (SAFETY_MODE_NORMAL, SAFETY_MODE_REDUCED)  # any other safety mode is a UR stop
+
+
+@dataclass
+class SpeedjCounters:
+    accepted: int = 0
+    rejected: int = 0  # malformed or out-of-limit commands
+    ignored: int = 0  # well-formed commands while not enabled (not running, stale, vetoed, stopped)
+    watchdog_stops: int = 0  # no accepted command for robot.watchdog_ms
+    last_error: str = ""
+
+
+class SpeedjContract:
+    """speedj(qd, a, t) as URScript gives it (docs/ur10e.md, "speedj"), counted in whole ticks.
+
+    - a command is rejected unless qd has n finite values within qd_max, 0 < a <= robot.accel_max
+      and t >= 0;
+    - with t > 0 it expires after t (rounded up to whole ticks);
+    - the watchdog: no accepted command for robot.watchdog_ms brings a controlled stop.
+
+    Ticks, not summed float seconds: those made the watchdog trip after 10 or 11 ticks depending on
+    when the command came. 20 ms = 10 ticks at 500 Hz.
+    """
+
+    def __init__(self, n: int, qd_max: np.ndarray, robot: RobotConfig, counters: SpeedjCounters) -> None:
+        self.n, self.qd_max, self.accel_max, self.dt = n, qd_max, robot.accel_max, robot.dt_s
+        self.watchdog_ticks = max(1, math.ceil(robot.watchdog_ms * 1e-3 / self.dt - 1e-9))
+        self.counters = counters
+        self.forget()
+
+    def forget(self) -> None:
+        """No command yet: the watchdog has nothing to stop, and nothing expires."""
+        self.last_cmd_seq: float = -math.inf  # tick of the last accepted command
+        self.expires_seq: float = math.inf  # first tick after a speedj with t > 0 ran out
+
+    def validate(self, cmd: SpeedJ) -> str:
+        """Why the command must be rejected, or "" when it is valid."""
+        try:
+            qd = np.asarray(cmd.qd, dtype=float)
+            a, t = float(cmd.a), float(cmd.t)
+        except (TypeError, ValueError):
+            return "speedj has non-numeric values"
+        if qd.shape != (self.n,):
+            return f"speedj qd must have {self.n} values, got shape {qd.shape}"
+        if not (np.all(np.isfinite(qd)) and math.isfinite(a) and math.isfinite(t)):
+            return "speedj has non-finite values"
+        if np.any(np.abs(qd) > self.qd_max + 1e-9):
+            return "speedj qd exceeds the joint speed limits"
+        if not 0.0 < a <= self.accel_max:
+            return f"speedj a must be in (0, {self.accel_max}] rad/s^2, got {a}"
+        if t < 0.0:
+            return "speedj t must be >= 0"
+        return ""
+
+    def admit(self, cmd: SpeedJ) -> bool:
+        """Validate; a rejected command is counted with its reason."""
+        error = self.validate(cmd)
+        if error:
+            self.counters.rejected += 1
+            self.counters.last_error = error
+        return not error
+
+    def accel(self, cmd: SpeedJ) -> float:
+        return min(float(cmd.a), self.accel_max)
+
+    def accepted(self, cmd: SpeedJ, seq: int) -> None:
+        """The robot acted on cmd at tick seq."""
+        self.last_cmd_seq = seq
+        self.expires_seq = seq + max(1, math.ceil(cmd.t / self.dt - 1e-9)) if cmd.t > 0.0 else math.inf
+        self.counters.accepted += 1
+
+    def due_stop(self, seq: int) -> tuple[bool, bool]:
+        """(stop, starved) at tick seq: stop when t ran out or the watchdog tripped (starved)."""
+        starved = seq - self.last_cmd_seq >= self.watchdog_ticks
+        return starved or seq >= self.expires_seq, starved
+
+
+class StopLatch:
+    """A UR's protective stop: it latches at once, and unlocking is refused for robot.unlock_delay_s."""
+
+    def __init__(self, robot: RobotConfig) -> None:
+        self.delay_s = robot.unlock_delay_s
+        self.latched = False
+        self.since_s = -math.inf
+
+    def latch(self, t: float) -> None:
+        if not self.latched:
+            self.latched, self.since_s = True, t
+
+    def too_early(self, t: float) -> bool:
+        return t - self.since_s < self.delay_s - 1e-9
+
+
+def robot_state(timestamp: float, seq: int, q, qd, pose, speed, force, robot_mode: int = ROBOT_MODE_RUNNING,
+                codes: SafetyCodes = NORMAL, latched: bool = False) -> RobotState:  # fmt: skip
+    """state(k) with RTDE's field names. While only our latch holds (the robot's own codes still
+    allow motion), the state reports a protective stop; a stop of the robot's own shows as it is."""
+    moving = codes.safety_mode in MOVING_SAFETY_MODES
+    mode, bits, runtime = PROTECTIVE_STOPPED if latched and moving else codes
+    return RobotState(
+        timestamp=timestamp,
+        seq=seq,
+        actual_q=q,
+        actual_qd=qd,
+        actual_TCP_pose=pose,
+        actual_TCP_speed=speed,
+        actual_TCP_force=force,
+        robot_mode=robot_mode,
+        safety_mode=mode,
+        safety_status_bits=bits,
+        runtime_state=runtime,
+    )

@@ -1,0 +1,157 @@
+"""MuJoCo stand-in for a UR10e in speedj, pushing a box on a table, with a flange F/T sensor."""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import mujoco
+import numpy as np
+
+from upaa.common.config import Config
+from upaa.common.model import ur10e
+from upaa.services.robot.sim import scene
+from upaa.services.robot.sim.human import human_force
+from upaa.services.robot.sim.plant import PlantReading
+
+# Anti-windup: the integrated position reference may lead q by at most this much [rad]. Normal
+# tracking errors are ~1e-4 rad; the window only matters once a joint saturates its torque.
+REF_WINDOW = 0.01
+_latest: weakref.ref[MujocoUr10ePlant] | None = None  # the newest plant; the viewer attaches to it
+
+
+def latest_plant() -> MujocoUr10ePlant | None:
+    """The most recently built plant, alive (the per-tick viewer hook finds its model and data here)."""
+    return _latest() if _latest is not None else None
+
+
+class MujocoUr10ePlant:
+    """Plant protocol (sim/plant.py) on the scene of scene.mjcf(cfg).
+
+    Joint servo, per joint, inside MuJoCo (scene.SERVO_KV/SERVO_KP):
+    tau = KV (qd_cmd - qd) + KP (q_ref - q), with q_ref the integral of qd_cmd (an intvelocity
+    actuator's activation) plus gravity compensation (gravcomp on every moving arm body and the
+    tool). The velocity term is integrated implicitly by implicitfast, so the stiff servo is
+    stable at 0.5 ms; the position term removes the steady lag a pure velocity loop would leave
+    under load. After a step in qd_cmd the joints are within 1e-3 rad/s in < 80 ms and within
+    1e-5 rad/s in steady state (a UR is as stiff in speedj), while the box's motion and the
+    contact forces come from MuJoCo's contact solver. Readings are taken after one mj_forward
+    at the new state, so sensors, sites and q agree; dt is rounded up to whole sub-steps.
+    """
+
+    n_joints = 6
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.layout = scene.layout(cfg)
+        self.xml = scene.mjcf(cfg)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.qd_max = ur10e.QD_MAX.copy()
+        self.h = float(m.opt.timestep)
+        self._flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
+        self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self._box = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "box")
+        tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "tool")
+        self._tool_weight = m.body_mass[tool] * m.opt.gravity  # (3,) [N], world frame
+        self._tool_com = m.body_ipos[tool].copy()  # CoM in the tool (= flange) frame [m]
+        fs = m.sensor("ft_force").id
+        ts = m.sensor("ft_torque").id
+        self._f_adr, self._t_adr = int(m.sensor_adr[fs]), int(m.sensor_adr[ts])
+        self._act = m.actuator_actadr[1::2].copy()  # activations of the intvelocity actuators
+        self._push = np.zeros(3)
+        self._push[cfg.task.axis] = 1.0
+        self._quat = np.zeros(4)
+        self._rotvec = np.zeros(3)
+        self._vel = np.zeros(6)
+        self._inv_qd_max = 1.0 / self.qd_max
+        self._views()
+        self.rng = np.random.default_rng(cfg.scenario.seed)
+        global _latest
+        _latest = weakref.ref(self)
+
+    def _views(self) -> None:
+        """Views into MjData, taken once: each attribute access costs ~0.5 us on the 500 Hz path.
+
+        MjData's buffers live as long as the MjData (mj_resetData does not move them)."""
+        d = self.data
+        self._ctrl_v, self._ctrl_p = d.ctrl[0::2], d.ctrl[1::2]
+        self._act_v = d.act[self._act[0] : self._act[-1] + 1] if np.all(np.diff(self._act) == 1) else None
+        self._q_v, self._qd_v, self._box_v = d.qpos[:6], d.qvel[:6], d.qpos[6:9]
+        self._xfrc_v = d.xfrc_applied[self._box, :3]
+        self._tcp_xmat, self._tcp_xpos = d.site_xmat[self._tcp], d.site_xpos[self._tcp]
+        self._flange_rot = d.site_xmat[self._flange].reshape(3, 3)
+        self._f_v = d.sensordata[self._f_adr : self._f_adr + 3]
+        self._t_v = d.sensordata[self._t_adr : self._t_adr + 3]
+        self._ft = np.empty((3, 3))  # columns: sensed force, sensed torque, tool CoM (flange frame)
+        self._ft[:, 2] = self._tool_com
+
+    def reset(self) -> PlantReading:
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[:6] = self.layout.home_q
+        d.qpos[6:9] = self.layout.box_start
+        d.qpos[9:13] = (1.0, 0.0, 0.0, 0.0)
+        d.act[self._act] = self.layout.home_q
+        mujoco.mj_forward(m, d)
+        self.rng = np.random.default_rng(self.cfg.scenario.seed)
+        return self._read()
+
+    def step(self, qd_target: np.ndarray, dt: float, t: float) -> PlantReading:
+        """ceil(dt / physics_substep_s) sub-steps holding qd_target (scaled into qd_max)."""
+        m, d = self.model, self.data
+        qd = np.asarray(qd_target, dtype=float)
+        ratio = float((np.abs(qd) * self._inv_qd_max).max())
+        if ratio > 1.0:
+            qd = qd / ratio
+        self._ctrl_v[:] = qd
+        self._ctrl_p[:] = qd
+        n = max(1, math.ceil(dt / self.h - 1e-9))
+        push = human_force(t + 0.5 * dt, self.cfg.scenario)
+        if push or self._xfrc_v.any():
+            self._xfrc_v[:] = -push * self._push
+        mujoco.mj_step(m, d, n)
+        q = self._q_v
+        if self._act_v is not None:  # in place: np.clip with fancy indexing costs ~5 us
+            act = self._act_v
+            np.minimum(np.maximum(act, q - REF_WINDOW, out=act), q + REF_WINDOW, out=act)
+        else:
+            d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
+        mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
+        return self._read()
+
+    def tool_wrench(self) -> np.ndarray:
+        """World-on-tool wrench at the flange, base frame, tool weight removed (noise-free).
+
+        MuJoCo's force/torque sensors give the wrench the tool exerts on wrist_3 (the child
+        on its parent) in the flange frame. The tool's balance, F_wrist + F_env + m g = m a,
+        gives F_env - m a = -F_wrist - m g: tool inertia stays in, as on a real sensor.
+        """
+        ft = self._ft
+        ft[:, 0] = self._f_v
+        ft[:, 1] = self._t_v
+        base = self._flange_rot @ ft  # one product for the force, the torque and the lever
+        lx, ly, lz = base[:, 2].tolist()
+        wx, wy, wz = self._tool_weight.tolist()
+        out = np.empty(6)
+        np.subtract(-base[:, 0], self._tool_weight, out=out[:3])
+        np.negative(base[:, 1], out=out[3:])
+        out[3] -= ly * wz - lz * wy  # minus lever x weight (np.cross costs ~10 us)
+        out[4] -= lz * wx - lx * wz
+        out[5] -= lx * wy - ly * wx
+        return out
+
+    def _read(self) -> PlantReading:
+        sc = self.cfg.scenario
+        mujoco.mju_mat2Quat(self._quat, self._tcp_xmat)
+        mujoco.mju_quat2Vel(self._rotvec, self._quat, 1.0)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._vel, 0)
+        wrench = self.tool_wrench()
+        if sc.ft_bias_n:
+            wrench[:3] += sc.ft_bias_n
+        if sc.ft_noise_n > 0.0:
+            wrench[:3] += self.rng.normal(0.0, sc.ft_noise_n, 3)
+        pose = np.concatenate((self._tcp_xpos, self._rotvec))
+        speed = np.concatenate((self._vel[3:], self._vel[:3]))
+        return PlantReading(self._q_v.copy(), self._qd_v.copy(), pose, speed, wrench, self._box_v.copy())

@@ -1,0 +1,283 @@
+"""The distributed runner behind `upaa up`: a router and the four services as child processes,
+collected into the same result as the in-process runner."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import socket
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from upaa.common.config import ENV_PREFIX, Config, dump_toml
+from upaa.common.law.reference import nominal_duration_s
+from upaa.common.tick import initial_limits
+from upaa.common.wire import codec
+from upaa.common.wire.keys import Keys
+from upaa.common.wire.messages import Limits, RobotState, Status, Telemetry, Truth
+from upaa.services.runs.children import Child, ChildError, spawn, wait_for_line
+from upaa.services.runs.inprocess import RunResult, max_ticks
+from upaa.services.runs.series import Series
+from upaa.services.runs.summary import summarize
+from upaa.services.shell import zenoh_config
+from upaa.services.shell.security import Credentials
+
+START_ORDER = ("supervisor", "estimator", "controller", "robot")
+STOP_ORDER = ("robot", "controller", "estimator", "supervisor")  # the robot stops first
+
+
+class UpError(RuntimeError):
+    """The distributed run could not start or complete; the message says why."""
+
+
+@dataclass
+class RunCollector:
+    """Every state, truth, telemetry and limits message of the run, by seq (raw and decoded)."""
+
+    cfg: Config
+    state: dict[int, RobotState] = field(default_factory=dict)
+    state_t: dict[int, float] = field(default_factory=dict)  # time.monotonic() at arrival
+    box: dict[int, Any] = field(default_factory=dict)
+    telemetry: dict[int, tuple[Telemetry, bytes]] = field(default_factory=dict)
+    limits: dict[int, Limits] = field(default_factory=dict)
+
+    def attach(self, session: zenoh.Session) -> list[Any]:
+        k = Keys(self.cfg.robot.id)
+
+        def on(kind: type, store):
+            def callback(sample: zenoh.Sample) -> None:
+                try:
+                    raw = sample.payload.to_bytes()
+                    store(codec.decode(kind, raw), raw)
+                except codec.DecodeError:
+                    pass
+
+            return callback
+
+        def put(store: dict, value):
+            return lambda m, raw: store.__setitem__(m.seq, value(m, raw))
+
+        return [
+            session.declare_subscriber(k.state, on(RobotState, put(self.state, self._stamp))),
+            session.declare_subscriber(k.truth, on(Truth, put(self.box, lambda m, r: m.box_pos))),
+            session.declare_subscriber(k.telemetry, on(Telemetry, put(self.telemetry, lambda m, r: (m, r)))),
+            session.declare_subscriber(k.limits, on(Limits, put(self.limits, lambda m, r: m))),
+        ]
+
+    def _stamp(self, state: RobotState, raw: bytes) -> RobotState:
+        self.state_t[state.seq] = time.monotonic()
+        return state
+
+    def progress_fields(self) -> dict[str, float]:
+        axis = self.cfg.task.axis
+        k = max(self.box) if self.box else None
+        travel = float(self.box[k][axis] - self.box[min(self.box)][axis]) if k is not None else 0.0
+        lim = self.limits[max(self.limits)] if self.limits else None
+        return {"box_travel_m": travel, "p_plus_w": float(lim.p_plus_w[axis]) if lim else 0.0,
+                "tank_j": lim.tank_energy_j if lim else 0.0}  # fmt: skip
+
+    def veto(self) -> Limits | None:
+        """The first limits that carried a veto (its seq is the supervisor's own counter)."""
+        limits = self.limits.copy()  # a snapshot in one step (list(items()) may see callbacks insert)
+        vetoed = [k for k, lim in limits.items() if lim.veto]
+        return limits[min(vetoed)] if vetoed else None
+
+    def end_tick(self, duration_s: float, n_max: int) -> int | None:
+        """The tick where the in-process runner would stop: x_d done, a veto, or the timeout."""
+        veto, previous = self.veto(), None
+        telemetry = self.telemetry.copy()  # a snapshot: the subscriber thread keeps inserting
+        for k in sorted(telemetry):
+            tel = telemetry[k][0]
+            if veto is not None and tel.limits_seq >= veto.seq:
+                return previous  # the last tick the veto had not reached, as in process
+            if tel.tau_s >= duration_s or k >= n_max - 1:
+                return k
+            previous = k
+        return None
+
+
+def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResult:
+    cfg = rec.cfg
+    first = initial_limits(cfg)
+    series = Series(end + 1)
+    digests = []
+    for k in range(end + 1):
+        if k not in rec.telemetry or k not in rec.state or k not in rec.box:
+            continue  # realtime may skip a state; lockstep never does
+        tel, raw = rec.telemetry[k]
+        lim = first if tel.limits_seq < 0 else rec.limits.get(tel.limits_seq, first)
+        series.record(tel, lim, rec.state[k], rec.box[k])
+        digests.append(hashlib.sha256(raw).hexdigest()[:16])
+    data = series.data()
+    summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
+    summary.update(extra)
+    return RunResult(summary, data, tuple(digests))
+
+
+def latency_fields(m: dict[str, float], ticks: int) -> dict[str, Any]:
+    return {
+        "deadline_miss_ratio": m.get("misses", 0.0) / max(ticks, 1),
+        "e2e_latency_us": {q: m.get(f"e2e_{q}_us") for q in ("p50", "p99", "p99.9", "max")},
+    }
+
+
+class System:
+    """A running system: the router, the four services and a recorder (a context manager).
+
+    Leaving the context stops every child by its process group, robot first, even on error.
+    secure: the router checks usrpwd and access control (deploy/config, deploy/secrets), every service
+    is a client of it with its own identity, and the recorder is the observer.
+    """
+
+    def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
+                 secure: bool = False) -> None:  # fmt: skip
+        if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
+            cfg = replace(
+                cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
+            )
+        self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
+        self.children: list[Child] = []
+        self.session: zenoh.Session | None = None
+        self.collector = RunCollector(cfg)
+        self.keys = Keys(cfg.robot.id)
+        self._tmp = tempfile.TemporaryDirectory(prefix="upaa-up-")
+        self.workdir = Path(self._tmp.name)
+        self.endpoint = ""
+
+    def __enter__(self) -> System:
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        if self.children:
+            raise UpError("this system has already been started")
+        config = self.workdir / "config.toml"
+        config.write_text(dump_toml(self.cfg))
+        port = self.port or zenoh_config.free_port()
+        if not port_is_free(port):
+            raise UpError(
+                f"port {port} on 127.0.0.1 is in use (another router?); pass --port 0 for a free one"
+            )
+        self.endpoint = zenoh_config.endpoint(port)
+        secure = ["--secure"] if self.secure else []
+        env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}  # merged into the file
+        router = spawn("router", ["run", "router", "--port", str(port), *secure], self.workdir, env=env)
+        self.children.append(router)
+        try:
+            wait_for_line(router, "router listening", 30.0)
+        except ChildError as exc:
+            raise UpError(str(exc)) from None
+        usrpwd = self.credentials("observer").usrpwd() if self.secure else None
+        self.session = zenoh.open(zenoh_config.build("client", connect=[self.endpoint], usrpwd=usrpwd))
+        self._handles = self.collector.attach(self.session)
+        args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
+        args += ["--lowlatency"] if self.lowlatency else []
+        for name in START_ORDER:  # one at a time: peers that start together can miss each other
+            self.children.append(spawn(name, ["run", name, *args], self.workdir, env=env))
+            self.wait_alive(name, 60.0)
+
+    def wait_alive(self, name: str, timeout_s: float) -> None:
+        """Until the service's liveliness token is seen (it declares it once it has subscribed)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            replies = self.session.liveliness().get(self.keys.alive(name), timeout=0.5)
+            if any(r.ok is not None for r in replies):
+                return
+            self.check_alive()
+            time.sleep(0.05)
+        raise UpError(f"{name} did not come alive within {timeout_s:.0f} s:\n{self.child(name).tail()}")
+
+    def credentials(self, identity: str) -> Credentials | None:
+        """An identity's credentials from deploy/secrets in secure mode (None otherwise)."""
+        return Credentials.from_file(identity) if self.secure else None
+
+    def child(self, name: str) -> Child:
+        return next(c for c in self.children if c.name == name)
+
+    def status(self, service: str, timeout_s: float = 1.0) -> Status | None:
+        for reply in self.session.get(self.keys.status(service), timeout=timeout_s):
+            if reply.ok is not None:
+                return codec.decode(Status, reply.ok.payload)
+        if self.secure:  # seen after a secure push: the recorder's session gets no reply, a new one does
+            auth = self.credentials("observer").usrpwd()
+            fresh = zenoh_config.build("client", connect=[self.endpoint], usrpwd=auth)
+            with zenoh_config.session(fresh) as s:
+                for reply in s.get(self.keys.status(service), timeout=timeout_s):
+                    if reply.ok is not None:
+                        return codec.decode(Status, reply.ok.payload)
+        return None
+
+    def check_alive(self) -> None:
+        dead = [c for c in self.children if not c.alive()]
+        if dead:
+            logs = "\n".join(f"--- {c.name}:\n{c.tail(8)}" for c in self.children)
+            raise UpError(f"{dead[0].name} exited with {dead[0].proc.returncode}\n{logs}")
+
+    def wait_for_end(self, progress=None, timeout_s: float | None = None) -> int:
+        """The last tick of the scenario, as the in-process runner would have it."""
+        duration, n_max = nominal_duration_s(self.cfg.task), max_ticks(self.cfg)
+        timeout_s = timeout_s or 120.0 + 20.0 * n_max * self.cfg.robot.dt_s
+        deadline = time.monotonic() + timeout_s
+        while True:
+            end = self.collector.end_tick(duration, n_max)
+            if end is not None:
+                return end
+            self.check_alive()
+            if time.monotonic() > deadline:
+                raise UpError(f"the run did not finish within {timeout_s:.0f} s")
+            if progress is not None and self.collector.telemetry:
+                progress(max(self.collector.telemetry), n_max, self.collector.progress_fields())
+            time.sleep(0.2)
+
+    def result(self, end: int) -> RunResult:
+        status = self.status("robot", 2.0)
+        metrics = status.metrics if status else {}
+        extra = latency_fields(metrics, int(metrics.get("ticks", end + 1)))
+        veto = self.collector.veto()
+        extra["veto_reason"] = veto.veto_reason if veto else ""
+        result = build_result(self.collector, end, extra)
+        result.summary["vetoed"] = result.summary["vetoed"] or veto is not None
+        return result
+
+    def close(self) -> None:
+        order = (*STOP_ORDER, "router")
+        for child in sorted(self.children, key=lambda c: order.index(c.name)):
+            child.stop()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self._tmp.cleanup()
+
+
+def port_is_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:port (a socket in TIME_WAIT does not count, as for the router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def run_distributed(cfg: Config, mode: str = "lockstep", progress=None, lowlatency: bool = False,
+                    timeout_s: float | None = None, port: int = 0, on_start=None,
+                    secure: bool = False) -> RunResult:  # fmt: skip
+    """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot."""
+    with System(cfg, mode, lowlatency, port, secure) as system:
+        if on_start is not None:
+            on_start(system)
+        end = system.wait_for_end(progress, timeout_s)
+        return system.result(end)

@@ -1,0 +1,110 @@
+"""The in-process runner: the four step cores in the distributed system's order and lags."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from upaa.common.config import Config
+from upaa.common.law.reference import nominal_duration_s
+from upaa.common.tick import initial_limits
+from upaa.common.wire.codec import encode
+from upaa.common.wire.messages import Lifecycle
+from upaa.services.controller.core import ControllerCore
+from upaa.services.estimator.core import EstimatorCore
+from upaa.services.robot.core import RtdeCore
+from upaa.services.robot.sim import make_plant
+from upaa.services.runs.series import Series
+from upaa.services.runs.summary import summarize
+from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
+
+Progress = Callable[[int, int, dict[str, float]], None]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    summary: dict[str, Any]
+    series: dict[str, np.ndarray]
+    digests: tuple[str, ...] = ()  # per tick: sha256 of the telemetry message as sent on the wire
+
+
+@dataclass
+class Cores:
+    """The four step cores of one system, wired as the processes would be."""
+
+    robot: RtdeCore
+    controller: ControllerCore
+    estimator: EstimatorCore
+    supervisor: SupervisorCore
+
+
+def make_cores(cfg: Config) -> Cores:
+    return Cores(
+        robot=RtdeCore(make_plant(cfg), cfg),
+        controller=ControllerCore.for_robot(cfg),
+        estimator=EstimatorCore(cfg),
+        supervisor=SupervisorCore(cfg),
+    )
+
+
+def max_ticks(cfg: Config) -> int:
+    run_s = nominal_duration_s(cfg.task) * cfg.task.timeout_factor
+    return cfg.ft.tare_ticks + 2 + math.ceil(run_s / cfg.robot.dt_s)
+
+
+def run_inprocess(
+    cfg: Config,
+    progress: Progress | None = None,
+    on_tick: Callable[[int], None] | None = None,
+    record_digests: bool = False,
+) -> RunResult:
+    """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
+    supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
+    [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2))."""
+    cores = make_cores(cfg)
+    n_max = max_ticks(cfg)
+    series = Series(n_max)
+    state = cores.robot.reset()
+    limits_prev = initial_limits(cfg)
+    p_plus_prev = None
+    pending = None
+    digests: list[str] | None = [] if record_digests else None
+    cores.supervisor.arm()
+    duration_s = nominal_duration_s(cfg.task)
+    for k in range(n_max):
+        out = cores.controller.step(state, limits_prev)
+        p_plus = cores.estimator.step(out.telemetry)
+        limits = cores.supervisor.step(k, SupervisorInputs(out.telemetry, state, p_plus_prev))
+        series.record(out.telemetry, limits_prev, state, cores.robot.reading.box_pos)
+        if digests is not None:
+            digests.append(hashlib.sha256(encode(out.telemetry)).hexdigest()[:16])
+        enabled = limits.lifecycle == Lifecycle.RUNNING
+        state = cores.robot.tick(pending, enabled, limits.veto)
+        if on_tick is not None:
+            on_tick(k)  # e.g. the viewer and frame writer (services/robot/sim/viewer.py)
+        pending, limits_prev, p_plus_prev = out.speedj, limits, p_plus
+        if progress is not None and k % 500 == 0:
+            p_axis = float(limits.p_plus_w[cfg.task.axis])
+            progress(
+                k, n_max, {"tau_s": cores.controller.tau, "p_plus_w": p_axis, "tank_j": limits.tank_energy_j}
+            )
+        if cores.controller.tau >= duration_s or limits.veto:
+            break
+    data = series.data()
+    summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
+    summary["vetoed"] = summary["vetoed"] or cores.supervisor.vetoed  # the veto tick ends the run
+    summary["veto_reason"] = cores.supervisor.veto_reason
+    return RunResult(summary, data, tuple(digests or ()))
+
+
+def first_divergence(a: tuple[str, ...], b: tuple[str, ...]) -> int | None:
+    """The first tick whose telemetry differs between two runs (None if they agree)."""
+    for k, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            return k
+    return None if len(a) == len(b) else min(len(a), len(b))

@@ -1,0 +1,343 @@
+"""The thin Zenoh shell every service shares: session, typed subscriptions, token, status, signals."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import zenoh
+
+from upaa.common.config import Config
+from upaa.common.wire import codec
+from upaa.common.wire.keys import SERVICES, Keys
+from upaa.common.wire.messages import Lifecycle, Message, Status
+from upaa.services.shell import zenoh_config
+from upaa.services.shell.realtime import tune_process
+from upaa.services.shell.rejects import RateLimitedLog, try_decode
+from upaa.services.shell.security import Credentials
+
+log = logging.getLogger("upaa")
+MODES = ("realtime", "lockstep")
+
+
+DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
+PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
+ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+
+
+class DeadlockError(RuntimeError):
+    """Lockstep waited longer than its wall-clock deadlock timeout for a message."""
+
+
+class PeersNotReady(TimeoutError):
+    """A peer is missing after the timeout (or the router isolates this node: wrong or no login)."""
+
+
+class Arrival(NamedTuple):
+    msg: Any
+    t: float  # time.monotonic() at arrival [s]
+    zid: str  # the sender's Zenoh id, from the attachment ("" if none)
+
+
+class Mailbox:
+    """The newest message, and the recent ones by seq, for realtime and lockstep readers."""
+
+    def __init__(self, keep: int = 256) -> None:
+        self.keep = keep
+        self._by_seq: OrderedDict[int, Arrival] = OrderedDict()
+        self._newest: Arrival | None = None
+        self._count = 0
+        self._cv = threading.Condition()
+
+    def put(self, seq: int, arrival: Arrival) -> None:
+        with self._cv:
+            self._by_seq[seq] = arrival
+            while len(self._by_seq) > self.keep:
+                self._by_seq.popitem(last=False)
+            self._newest = arrival
+            self._count += 1
+            self._cv.notify_all()
+
+    def newest(self) -> Arrival | None:
+        return self._newest
+
+    @property
+    def count(self) -> int:
+        return self._count
+
+    def get(self, seq: int) -> Arrival | None:
+        with self._cv:
+            return self._by_seq.get(seq)
+
+    def wait_seq(self, seq: int, stop: threading.Event, timeout_s: float = DEADLOCK_S) -> Arrival:
+        """Block until the message with this seq has arrived; DeadlockError after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while seq not in self._by_seq:
+                left = deadline - time.monotonic()
+                if left <= 0 or stop.is_set():
+                    raise DeadlockError(f"no message with seq {seq} after {timeout_s:.1f} s")
+                self._cv.wait(min(left, 0.05))
+            return self._by_seq[seq]
+
+    def wait_newer(self, count: int, timeout_s: float) -> bool:
+        """Block until more than `count` messages have arrived, or timeout_s passes."""
+        with self._cv:
+            return self._cv.wait_for(lambda: self._count > count, timeout_s)
+
+
+class Node:
+    """One service's session: it publishes with the project's QoS and decodes strictly.
+
+    A bad payload is dropped, counted and logged at a limited rate; it never raises here.
+    """
+
+    def __init__(self, service: str, cfg: Config, endpoint: str, mode: str, lowlatency: bool = False,
+                 auth: Credentials | None = None) -> None:  # fmt: skip
+        """auth given: secure mode, a client of the router (no listening socket, so no direct links the
+        router's access control would not see); otherwise a peer that listens on 127.0.0.1:0."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.service, self.cfg, self.mode, self.endpoint = service, cfg, mode, endpoint
+        self.keys = Keys(cfg.robot.id)
+        self.config_hash = cfg.hash()
+        zmode, usrpwd = ("client", auth.usrpwd()) if auth else ("peer", None)
+        cfg_z = zenoh_config.build(zmode, connect=[endpoint], lowlatency=lowlatency, usrpwd=usrpwd)
+        self.session = zenoh.open(cfg_z)
+        self.zid = str(self.session.zid())
+        self.stop = threading.Event()
+        self.lifecycle = Lifecycle.INIT
+        self.ticks = 0
+        self.deadline_misses = 0
+        self.last_error = ""
+        self.metrics: dict[str, float] = {}
+        self.metrics_fn: Callable[[], dict[str, float]] | None = None  # computed when status is asked
+        self.bad: dict[str, RateLimitedLog] = {}
+        self._handles: list[Any] = []
+        self.closers: list[Callable[[], None]] = []  # e.g. CAN buses, closed before the session
+        self._encoding = zenoh.Encoding(codec.ENCODING)
+        self._attachment = self.zid.encode()
+        block = mode == "lockstep"  # lockstep never drops; realtime prefers the newest data
+        self._cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+
+    # -- wiring -------------------------------------------------------------------------------
+    def publisher(self, key: str) -> Callable[[Message], None]:
+        pub = self.session.declare_publisher(
+            key, encoding=self._encoding, congestion_control=self._cc, priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )  # fmt: skip
+        self._handles.append(pub)
+        attachment = self._attachment
+
+        def put(msg: Message) -> None:
+            pub.put(codec.encode(msg), attachment=attachment)
+
+        put.matching = lambda: pub.matching_status.matching  # type: ignore[attr-defined]
+        return put
+
+    def subscribe(self, key: str, cls: type, box: Mailbox, seq_of: Callable[[Any], int] | None = None,
+                  on_arrival: Callable[[Arrival], None] | None = None, **dims: int) -> None:  # fmt: skip
+        """Decode every sample on key as cls into box (by seq); reject the rest with a count.
+
+        on_arrival, if given, then runs in Zenoh's callback thread: the realtime hot path uses it
+        to answer without a hand-off to another thread.
+        """
+        bad = self.bad.setdefault(key, RateLimitedLog(f"{self.service} {key}", log))
+        seq_of = seq_of or (lambda msg: msg.seq)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            t = time.monotonic()
+            msg = try_decode(cls, sample.payload, bad, **dims)
+            if msg is None:
+                return
+            att = sample.attachment
+            arrival = Arrival(msg, t, att.to_bytes().decode(errors="replace") if att else "")
+            box.put(seq_of(msg), arrival)
+            if on_arrival is not None:
+                on_arrival(arrival)
+
+        self._handles.append(self.session.declare_subscriber(key, on_sample))
+
+    def announce(self) -> None:
+        """Declare the liveliness token and answer status queries (after the subscribers exist)."""
+        self._handles.append(self.session.liveliness().declare_token(self.keys.alive(self.service)))
+        self._handles.append(self.session.declare_queryable(self.keys.status(self.service), self._on_status))
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        # reply on our own key: on the query's key (upaa/r0/*/status) it would hide who answered
+        query.reply(self.keys.status(self.service), codec.encode(self.status()), encoding=self._encoding)
+
+    def status(self) -> Status:
+        return Status(
+            service=self.service, lifecycle=self.lifecycle, ticks=self.ticks, rejected=self.rejected,
+            deadline_misses=self.deadline_misses, last_error=self.last_error[: codec.MAX_STR],
+            config_hash=self.config_hash, zid=self.zid,
+            metrics={**self.metrics, **(self.metrics_fn() if self.metrics_fn else {})},
+        )  # fmt: skip
+
+    @property
+    def rejected(self) -> int:
+        return sum(b.count for b in self.bad.values()) + self.extra_rejected
+
+    extra_rejected = 0
+
+    # -- peers --------------------------------------------------------------------------------
+    def alive(self) -> set[str]:
+        """The services whose liveliness tokens are present now."""
+        replies = self.session.liveliness().get(self.keys.all_alive, timeout=1.0)
+        found = set()
+        for reply in replies:
+            if reply.ok is not None:
+                found.add(self.keys.service_of_alive(str(reply.ok.key_expr)))
+        return found
+
+    def peer_hashes(self, services: tuple[str, ...]) -> dict[str, str]:
+        """Each peer's config hash, from its status query."""
+        hashes = {}
+        for service in services:
+            for reply in self.session.get(self.keys.status(service), timeout=1.0):
+                if reply.ok is not None:
+                    with contextlib.suppress(codec.DecodeError):
+                        hashes[service] = codec.decode(Status, reply.ok.payload).config_hash
+        return hashes
+
+    def join(self) -> None:
+        """Announce this service, wait until its peers are READY, then take the real-time settings."""
+        self.announce()
+        self.wait_for_peers()
+        tune_process(self.service, self.mode == "realtime")  # links up: real-time from here
+
+    def wait_for_peers(self, timeout_s: float = PEERS_WAIT_S) -> None:
+        """READY: every other service is alive and runs the same configuration as this one."""
+        services = tuple(s for s in SERVICES if s != self.service)
+        t0 = time.monotonic()
+        deadline, linked = t0 + timeout_s, False
+        while not self.stop.is_set():
+            if not linked and time.monotonic() > t0 + ROUTER_WAIT_S:
+                self.require_router()
+                linked = True
+            missing = set(services) - self.alive()
+            if not missing:
+                hashes = self.peer_hashes(services)
+                wrong = {s: h for s, h in hashes.items() if h != self.config_hash}
+                if wrong:
+                    self.last_error = f"config hash mismatch: {wrong} != {self.config_hash}"
+                    raise RuntimeError(self.last_error)
+                if len(hashes) == len(services):
+                    self.lifecycle = max(self.lifecycle, Lifecycle.READY)
+                    return
+            if time.monotonic() > deadline:
+                raise PeersNotReady(
+                    f"{self.service}: peers not ready after {timeout_s:.0f} s: {sorted(missing)}"
+                )
+            time.sleep(0.05)
+        raise InterruptedError("stopped while waiting for peers")
+
+    def require_router(self) -> None:
+        """A peer opens even when no router takes its link (none is there, or a secure one refused a
+        peer without credentials); it would then wait the whole peer timeout in isolation."""
+        if list(self.session.info.routers_zid()):
+            return
+        self.last_error = (
+            f"{self.service}: no router at {self.endpoint} took this peer's link in {ROUTER_WAIT_S:.0f} s"
+            " (none runs there, or it is secure: add --secure)"
+        )
+        raise PeersNotReady(self.last_error)
+
+    # -- lifetime -----------------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        signalled = []
+
+        def on_signal(signum: int, frame: Any) -> None:
+            # Event.set takes a lock: a second signal arriving inside the first handler's set()
+            # would deadlock on it, so only the first signal touches the Event.
+            if not signalled:
+                signalled.append(signum)
+                self.stop.set()
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+
+    def close(self) -> None:
+        for closer in reversed(self.closers):
+            with contextlib.suppress(Exception):
+                closer()
+        for handle in reversed(self._handles):
+            with contextlib.suppress(Exception):  # already gone with the session
+                handle.undeclare()
+        self.session.close()
+
+
+class Replies:
+    """The last few answers by seq, sent again when their input comes again (lockstep re-sends)."""
+
+    def __init__(self, put: Callable[[Any], None], keep: int = 8) -> None:
+        self.put, self.keep = put, keep
+        self._sent: dict[int, Any] = {}
+
+    def remember(self, seq: int, answer: Any) -> None:
+        self._sent[seq] = answer
+        self._sent.pop(seq - self.keep, None)
+
+    def send(self, seq: int, answer: Any) -> None:
+        self.remember(seq, answer)
+        self.put(answer)
+
+    def resend(self, seq: int) -> None:
+        if seq in self._sent:
+            self.put(self._sent[seq])
+
+
+def serve(
+    node: Node,
+    inbox: Mailbox,
+    handle: Callable[[Any], None],
+    resend: Callable[[int], None],
+    every: bool,
+    deadlock_s: float = DEADLOCK_S,
+) -> None:
+    """Handle each new message of inbox in seq order; a repeated seq gets resend(seq).
+
+    every=False handles only the newest (a realtime controller never answers a stale state).
+    In lockstep, silence longer than deadlock_s after the first message is a DeadlockError.
+    """
+    last, seen, idle_since = -1, 0, time.monotonic()
+    while not node.stop.is_set():
+        if not inbox.wait_newer(seen, 0.1):
+            if node.mode == "lockstep" and last >= 0 and time.monotonic() - idle_since > deadlock_s:
+                raise DeadlockError(f"{node.service}: nothing after seq {last} for {deadlock_s:.0f} s")
+            continue
+        seen, idle_since = inbox.count, time.monotonic()
+        newest = inbox.newest().msg.seq
+        if newest <= last:
+            resend(newest)
+            continue
+        for seq in range(last + 1, newest + 1) if every else (newest,):
+            arrival = inbox.get(seq)
+            if arrival is not None:
+                handle(arrival.msg)
+        last = newest
+
+
+def run_service(node: Node, body: Callable[[], None]) -> int:
+    """Run a service body with signals handled and the session always closed; 0 on a clean stop."""
+    node.install_signal_handlers()
+    try:
+        body()
+        return 0
+    except DeadlockError as exc:
+        log.error("%s: lockstep deadlock: %s", node.service, exc)
+        return 3
+    except PeersNotReady as exc:
+        log.error("%s", exc)
+        return 1
+    except InterruptedError:
+        return 0
+    finally:
+        node.close()

@@ -1,0 +1,59 @@
+"""A Zenoh router in this Python process, on tcp/127.0.0.1:PORT, until SIGINT or SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from upaa.services.shell import security as zenoh_security
+from upaa.services.shell import zenoh_config
+from upaa.services.shell.realtime import tune_process
+
+
+def main(
+    port: int,
+    *,
+    lowlatency: bool = False,
+    lease_ms: int | None = None,
+    listen: str | None = None,
+    secure: bool = False,
+    users_file: str | None = None,
+    acl_file: str | None = None,
+) -> int:
+    """Run the router; print one ready line; return 0 after a signal.
+
+    listen overrides tcp/127.0.0.1:port (docker compose: tcp/router:7447). secure turns on usrpwd
+    with the users file and the access control file (defaults in services/shell/security.py).
+    """
+    ep = zenoh_config.check_endpoint(listen) if listen else zenoh_config.endpoint(port)
+    security = zenoh_security.router_security(users_file, acl_file) if secure else {}
+    cfg = zenoh_config.build("router", [ep], lowlatency=lowlatency, lease_ms=lease_ms, **security)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with zenoh_config.session(cfg):
+            tune_process("router")  # on the hot path for its clients (docs/performance.md)
+            if secure:
+                print(f"router: usrpwd from {security['usrpwd']['dictionary_file']}, access control on")
+            print(f"router listening on {ep}", flush=True)
+            while not stop.wait(0.5):
+                pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def _cli(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m upaa.services.shell.router", description=__doc__)
+    parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--lowlatency", action="store_true")
+    parser.add_argument("--lease-ms", type=int, default=None)
+    args = parser.parse_args(argv)
+    return main(args.port, lowlatency=args.lowlatency, lease_ms=args.lease_ms)
+
+
+if __name__ == "__main__":
+    sys.exit(_cli())
