@@ -25,8 +25,8 @@ from upaa.common.wire.messages import (
     Veto,
 )
 
-# Arrays travel as msgpack bin holding raw little-endian float64 ("<f8"): bit-exact, and measured
-# faster than float lists (decode of a state: ~6 us vs ~12 us). Decoded arrays are read-only views.
+# Arrays travel as msgpack bin holding raw little-endian float64 ("<f8"): bit-exact, and faster than
+# float lists (docs/architecture.md, "Keys and messages"). Decoded arrays are read-only views.
 # Scalars travel as msgpack float64/int; every map carries "s" (schema) and "v" (version).
 ENCODING = "application/msgpack"  # zenoh.Encoding has no constant for it: zenoh.Encoding(ENCODING)
 MAX_PAYLOAD = 64 * 1024  # bytes, checked before unpacking

@@ -17,6 +17,8 @@ from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Tel
 
 
 class Kinematics(Protocol):
+    n: int  # joints: the length of state.actual_q
+
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 

@@ -15,6 +15,8 @@ DT = 0.002
 class FakeKinematics:
     """q is the tool position (a Cartesian robot); a unit-test stand-in for one piece."""
 
+    n = 3
+
     def forward(self, q):
         return q[:3].copy(), np.eye(3)
 
