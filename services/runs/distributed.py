@@ -102,6 +102,7 @@ class RunCollector:
 
 
 def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResult:
+    """The in-process runner's result, from what the collector holds up to tick end."""
     cfg = rec.cfg
     first = initial_limits(cfg)
     series = Series(end + 1)
@@ -127,11 +128,11 @@ def latency_fields(m: dict[str, float], ticks: int) -> dict[str, Any]:
 
 
 class System:
-    """A running system: the router, the four services and a recorder (a context manager).
+    """A running system: the router, the four services and a RunCollector (a context manager).
 
     Leaving the context stops every child by its process group, robot first, even on error.
-    secure: the router checks usrpwd and access control (deploy/config, deploy/secrets), every service
-    is a client of it with its own identity, and the recorder is the observer.
+    secure: the router checks usrpwd (the secrets folder, shell/security.py) and the shipped access
+    control, every service is a client of it with its own identity, and the collector is the observer.
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
@@ -200,7 +201,7 @@ class System:
         raise UpError(f"{name} did not come alive within {timeout_s:.0f} s:\n{self.child(name).tail()}")
 
     def credentials(self, identity: str) -> Credentials | None:
-        """An identity's credentials from deploy/secrets in secure mode (None otherwise)."""
+        """An identity's credentials from the secrets folder in secure mode (None otherwise)."""
         return Credentials.from_file(identity) if self.secure else None
 
     def child(self, name: str) -> Child:
@@ -210,7 +211,7 @@ class System:
         for reply in self.session.get(self.keys.status(service), timeout=timeout_s):
             if reply.ok is not None:
                 return codec.decode(Status, reply.ok.payload)
-        if self.secure:  # seen after a secure push: the recorder's session gets no reply, a new one does
+        if self.secure:  # seen after a secure push: the collector's session gets no reply, a new one does
             auth = self.credentials("observer").usrpwd()
             fresh = zenoh_config.build("client", connect=[self.endpoint], usrpwd=auth)
             with zenoh_config.session(fresh) as s:
