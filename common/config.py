@@ -134,6 +134,9 @@ class FtConfig:
 class SupervisorConfig:
     heartbeat_timeout_ms: float = num(2.0, 1000.0, 20.0)
     stale_ticks: int = num(1, 10000, 10)  # lockstep freshness, in ticks
+    hold_max_ms: float = num(2.0, 10000.0, 250.0)  # a stale input this long latches (shorter: HOLD)
+    resume_ticks: int = num(1, 100000, 50)  # fresh supervisor ticks before a HOLD re-arms by itself
+    max_holds_per_min: int = num(0, 10000, 10)  # one more hold within a minute latches instead
     estimator_hold_s: float = num(0.0, 600.0, 0.5)  # hold the last p_plus, then decay
     estimator_decay_s: float = num(1e-3, 600.0, 2.0)  # time constant of the decay
     power_margin_w: float = num(0.0, 100.0, 2.0)  # measured F.v may exceed sum p_plus by this
@@ -169,6 +172,12 @@ class Config:
             raise ConfigError(
                 f"tank.initial_j must lie in [tank.t_min_j, tank.t_max_j] = "
                 f"[{t.t_min_j}, {t.t_max_j}], got {t.initial_j}"
+            )
+        s = self.supervisor
+        if not s.heartbeat_timeout_ms <= s.hold_max_ms:
+            raise ConfigError(
+                "supervisor.hold_max_ms must be at least supervisor.heartbeat_timeout_ms, got "
+                f"{s.hold_max_ms} < {s.heartbeat_timeout_ms}"
             )
         if any(lo > hi for lo, hi in zip(c.kp0, c.kp_max, strict=True)):
             raise ConfigError("controller.kp0 must not exceed controller.kp_max on any axis")

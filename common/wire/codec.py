@@ -108,7 +108,10 @@ _SPECS: dict[type, _Spec] = {
                 "lifecycle": "life",
                 "veto": "bool",
                 "veto_reason": "str",
+                "hold_reason": "str",
+                "holds": "seq",
             },
+            version=2,  # 2: HOLD, hold_reason and holds
         ),
         _spec(PPlus, "p_plus", {"seq": "seq", "p_plus_w": _MPOS}),
         _spec(
@@ -313,6 +316,11 @@ def decode_any(payload: Any, *, n: int | None = None, m: int | None = None) -> M
 def schema_of(msg_or_cls: Any) -> str:
     cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
     return _SPECS[cls].schema
+
+
+def version_of(msg_or_cls: Any) -> int:
+    cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
+    return _SPECS[cls].version
 
 
 def as_dict(msg: Message) -> dict[str, Any]:

@@ -42,13 +42,15 @@ PROTECTIVE_STOPPED = SafetyCodes(
 
 
 class Lifecycle(IntEnum):
-    """INIT -> READY -> ARMED -> RUNNING; STOPPED (veto or protective stop) from anywhere."""
+    """INIT -> READY -> ARMED -> RUNNING; HOLD (a stale input) from RUNNING, back to ARMED by itself;
+    STOPPED (a latched veto or protective stop) from anywhere."""
 
     INIT = 0
     READY = 1
     ARMED = 2
     RUNNING = 3
     STOPPED = 4
+    HOLD = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +97,8 @@ class Limits:
     lifecycle: Lifecycle = Lifecycle.RUNNING
     veto: bool = False
     veto_reason: str = ""
+    hold_reason: str = ""  # in HOLD: the stale input ("state", "telemetry", "ft" or "heartbeat")
+    holds: int = 0  # holds so far in this run
 
 
 @dataclass(frozen=True, slots=True)

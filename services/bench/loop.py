@@ -11,8 +11,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from upaa.services.bench.stats import cpu_seconds, load, row
+from upaa.services.bench.stats import load, row
 from upaa.services.bench.transport import settings, tag, transport_probe
+from upaa.services.shell.procstat import cpu_seconds
 
 LOOP_SETS = (  # a long straight push on the point mass: >= 60 s of RUNNING, no veto, no early end
     "task.back_and_forth=false",

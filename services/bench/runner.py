@@ -11,7 +11,15 @@ from typing import Any
 
 from upaa.services.bench.stats import load, machine  # light: numpy is imported where it is used
 
-BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host")  # modules of upaa.services.bench
+BENCH_NAMES = (
+    "transport",
+    "loop",
+    "lockstep",
+    "core",
+    "sim",
+    "host",
+    "soak",
+)  # modules of upaa.services.bench
 
 
 def _cell(v: Any) -> str:

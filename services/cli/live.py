@@ -22,18 +22,37 @@ OPERATOR_TOOLS = ("kill", "reset")  # the operator's identity in secure mode; th
 
 
 def status_table(rows) -> str:
-    cols = ("service", "alive", "lifecycle", "ticks", "rejected", "deadline_misses", "last_error")
+    cols = ("service", "alive", "lifecycle", "ticks", "rejected", "deadline_misses", "holds", "cpu_%",
+            "last_error")  # fmt: skip
     lines = [" ".join(f"{c:<12}" for c in cols)]
-    for r in rows:
-        st = r.status or {}
+    for obj in status_objects(rows):
+        cpu = obj["cpu_percent"]
         cells = [
-            r.service,
-            str(r.alive),
-            *(str(st.get(c, "-")) for c in cols[2:6]),
-            st.get("last_error", r.error or ""),
+            obj["service"],
+            str(obj["alive"]),
+            *(str("-" if obj[c] is None else obj[c]) for c in cols[2:7]),
+            "-" if cpu is None else f"{cpu:.1f}",
+            obj["last_error"],
         ]
         lines.append(" ".join(f"{c:<12}" for c in cells))
     return "\n".join(lines)
+
+
+def status_objects(rows) -> list[dict[str, Any]]:
+    """One object per service for `upaa status --json` (docs/architecture.md, the command-line contract)."""
+    out = []
+    for r in rows:
+        st = r.status or {}
+        m = st.get("metrics", {})
+        pid = m.get("pid")
+        out.append({
+            "service": r.service, "alive": r.alive, "pid": int(pid) if pid is not None else None,
+            "lifecycle": st.get("lifecycle"), "holds": int(m.get("holds", 0)) if st else None,
+            "deadline_misses": st.get("deadline_misses"), "cpu_percent": m.get("cpu_percent"),
+            "rss_mb": m.get("rss_mb"), "ticks": st.get("ticks"), "rejected": st.get("rejected"),
+            "last_error": st.get("last_error", r.error or ""), "metrics": m,
+        })  # fmt: skip
+    return out
 
 
 def cmd_tool(args: argparse.Namespace) -> int:
@@ -60,7 +79,7 @@ def run_tool(args: argparse.Namespace) -> int:
         print(json.dumps(client.reset(ep, rid, auth=auth)._asdict()))
     elif args.command == "status":
         rows = client.status(ep, rid, auth=auth)
-        print(status_table(rows))
+        print(json.dumps(status_objects(rows)) if args.json else status_table(rows))
         if args.service == "router":  # the router accepted this session (and these credentials)
             return 0
         if args.service:
@@ -87,6 +106,7 @@ def add_parsers(sub: Any) -> None:
             p.add_argument("--reason", default="operator")
         if name == "status":
             p.add_argument("--service", help="exit 1 unless this service (or router) is alive (healthchecks)")
+            p.add_argument("--json", action="store_true", help="one JSON object per service, in a list")
         if name in ("echo", "hz"):
             p.add_argument("key", help="e.g. robot/state or upaa/r0/robot/state")
         if name == "echo":

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 
 from upaa.common.tick import M_AXES, initial_limits
-from upaa.common.wire.messages import Limits, RobotState
+from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore, ControllerOutput
 from upaa.services.controller.ft_source import FtSource, make_ft_source
 from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
@@ -36,6 +36,7 @@ class ControllerShell:
         self.put_telemetry = node.publisher(k.telemetry)
         self.replies = Replies(self.publish)  # a re-sent state(k) gets the same answer
         self.first = initial_limits(self.cfg)  # limits(-1), as the in-process runner has it
+        self.stale_s = self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
         self.wait, self.compute = (
             Samples(),
             Samples(),
@@ -72,11 +73,14 @@ class ControllerShell:
         state, ft_stale = self.measured(state)
         if self.node.mode == "lockstep":  # tick k uses limits(k-1), exactly as in process
             lim = self.first if state.seq == 0 else self.limits.wait_seq(state.seq - 1, self.node.stop).msg
-        else:  # realtime: the newest approved limits
+        else:  # realtime: the newest approved limits; stale ones (the robot has stopped) freeze as a HOLD
             newest = self.limits.newest()
             lim = newest.msg if newest else self.first
+            if newest is not None and t0 - newest.t > self.stale_s and lim.lifecycle == Lifecycle.RUNNING:
+                lim = replace(lim, lifecycle=Lifecycle.HOLD)
         out = self.core.step(state, lim, ft_stale)
         self.node.ticks += 1
+        self.node.lifecycle = lim.lifecycle
         self.replies.remember(state.seq, out)
         self.publish(out, t0)
         self.pacer.tick()  # after speedj(k) and telemetry(k) are out: off the critical path

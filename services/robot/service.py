@@ -118,7 +118,10 @@ class RobotShell:
         return arrival.msg
 
     def gate(self, lim: Arrival | None, now: float) -> tuple[bool, bool]:
-        """(enabled, veto): moving needs fresh limits, RUNNING and no veto; a stop or veto is obeyed."""
+        """(enabled, veto): moving needs fresh limits, RUNNING and no veto; a stop or veto is obeyed.
+
+        Not enabled (stale limits, HOLD, ARMED) the core stops at the fixed deceleration without a
+        latch: the controlled stop of a HOLD. A veto is a latched protective stop."""
         veto = self.stops.count > self.stops_seen
         self.stops_seen = self.stops.count
         if lim is None:
@@ -128,7 +131,7 @@ class RobotShell:
         fresh = (
             self.node.mode == "lockstep" or (now - lim.t) * 1e3 <= self.cfg.supervisor.heartbeat_timeout_ms
         )
-        if limits.lifecycle in (Lifecycle.ARMED, Lifecycle.RUNNING):
+        if limits.lifecycle in (Lifecycle.ARMED, Lifecycle.RUNNING, Lifecycle.HOLD):
             self.node.lifecycle = limits.lifecycle
         if not veto and self.core.protective:
             self.core.unlock_protective_stop()  # refused for 5 s after the stop, as on a UR
@@ -185,8 +188,10 @@ class RobotShell:
             self.node.deadline_misses += clock.wait()
             now = time.monotonic()
             k = state.seq
-            if self.speedj.get(k) is None:
-                self.latency.miss()  # speedj(k) not received before tick k+1
+            running = self.node.lifecycle == Lifecycle.RUNNING
+            self.latency.running_ticks += running
+            if self.speedj.get(k) is None:  # speedj(k) not received before tick k+1
+                self.latency.miss(running)
             self.record_latency(k)
             pacer.tick()
             enabled, veto = self.gate(self.limits.newest(), now)

@@ -25,6 +25,7 @@ from upaa.services.runs.inprocess import RunResult, max_ticks
 from upaa.services.runs.series import Series
 from upaa.services.runs.summary import summarize
 from upaa.services.shell import zenoh_config
+from upaa.services.shell.procstat import ProcessWindow
 from upaa.services.shell.security import Credentials
 
 START_ORDER = ("supervisor", "estimator", "controller", "robot")
@@ -79,7 +80,7 @@ class RunCollector:
         travel = float(self.box[k][axis] - self.box[min(self.box)][axis]) if k is not None else 0.0
         lim = self.limits[max(self.limits)] if self.limits else None
         return {"box_travel_m": travel, "p_plus_w": float(lim.p_plus_w[axis]) if lim else 0.0,
-                "tank_j": lim.tank_energy_j if lim else 0.0}  # fmt: skip
+                "tank_j": lim.tank_energy_j if lim else 0.0, "holds": lim.holds if lim else 0}  # fmt: skip
 
     def veto(self) -> Limits | None:
         """The first limits that carried a veto (its seq is the supervisor's own counter)."""
@@ -120,9 +121,12 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     return RunResult(summary, data, tuple(digests))
 
 
-def latency_fields(m: dict[str, float], ticks: int) -> dict[str, Any]:
+def latency_fields(m: dict[str, float]) -> dict[str, Any]:
+    """The robot's deadline figures: misses while RUNNING as a ratio, the others (start-up, HOLD) counted."""
+    running = m.get("running_misses", 0.0)
     return {
-        "deadline_miss_ratio": m.get("misses", 0.0) / max(ticks, 1),
+        "deadline_miss_ratio": running / max(m.get("running_ticks", 0.0), 1.0),
+        "startup_missed_ticks": int(m.get("misses", 0.0) - running),
         "e2e_latency_us": {q: m.get(f"e2e_{q}_us") for q in ("p50", "p99", "p99.9", "max")},
     }
 
@@ -149,6 +153,7 @@ class System:
         self._tmp = tempfile.TemporaryDirectory(prefix="upaa-up-")
         self.workdir = Path(self._tmp.name)
         self.endpoint = ""
+        self.procs: ProcessWindow | None = None  # opens at the first telemetry: start-up is not counted
 
     def __enter__(self) -> System:
         try:
@@ -188,6 +193,8 @@ class System:
         for name in START_ORDER:  # one at a time: peers that start together can miss each other
             self.children.append(spawn(name, ["run", name, *args], self.workdir, env=env))
             self.wait_alive(name, 60.0)
+        pids = {c.name: c.proc.pid for c in self.children}
+        self.procs = ProcessWindow({**pids, "recorder": os.getpid()})  # the recorder: this process
 
     def wait_alive(self, name: str, timeout_s: float) -> None:
         """Until the service's liveliness token is seen (it declares it once it has subscribed)."""
@@ -232,6 +239,8 @@ class System:
         timeout_s = timeout_s or 120.0 + 20.0 * n_max * self.cfg.robot.dt_s
         deadline = time.monotonic() + timeout_s
         while True:
+            if self.collector.telemetry and not self.procs.opened:
+                self.procs.open()
             end = self.collector.end_tick(duration, n_max)
             if end is not None:
                 return end
@@ -243,14 +252,27 @@ class System:
             time.sleep(0.2)
 
     def result(self, end: int) -> RunResult:
+        cpu = self.procs.percent() if self.procs else {}
         status = self.status("robot", 2.0)
-        metrics = status.metrics if status else {}
-        extra = latency_fields(metrics, int(metrics.get("ticks", end + 1)))
+        extra = latency_fields(status.metrics if status else {})
+        extra.update(self.hold_fields(), cpu_percent=cpu)
         veto = self.collector.veto()
         extra["veto_reason"] = veto.veto_reason if veto else ""
+        extra["veto_tick"] = veto.seq if veto else -1
         result = build_result(self.collector, end, extra)
         result.summary["vetoed"] = result.summary["vetoed"] or veto is not None
         return result
+
+    def hold_fields(self) -> dict[str, Any]:
+        """holds, hold_time_s and longest_hold_ms from the supervisor (if silent: its limits' count)."""
+        status = self.status("supervisor", 2.0)
+        if status is not None and "holds" in status.metrics:
+            m = status.metrics
+            return {"holds": int(m["holds"]), "hold_time_s": m["hold_time_s"],
+                    "longest_hold_ms": m["longest_hold_ms"]}  # fmt: skip
+        limits = self.collector.limits.copy()
+        holds = limits[max(limits)].holds if limits else 0
+        return {"holds": holds, "hold_time_s": None, "longest_hold_ms": None}
 
     def close(self) -> None:
         order = (*STOP_ORDER, "router")

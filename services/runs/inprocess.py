@@ -99,6 +99,8 @@ def run_inprocess(
     summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
     summary["vetoed"] = summary["vetoed"] or cores.supervisor.vetoed  # the veto tick ends the run
     summary["veto_reason"] = cores.supervisor.veto_reason
+    summary["veto_tick"] = cores.supervisor.veto_tick
+    summary.update(cores.supervisor.holds.totals(cores.supervisor.now_s)._asdict())
     return RunResult(summary, data, tuple(digests or ()))
 
 

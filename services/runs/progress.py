@@ -18,7 +18,8 @@ class ProgressLine:
         if now - self._last < (0.2 if self.tty else self.every_s):
             return
         self._last = now
-        text = " ".join(f"{name}={value:.3f}" for name, value in fields.items())
+        text = " ".join(f"{name}={value}" if isinstance(value, int) else f"{name}={value:.3f}"
+                        for name, value in fields.items())  # fmt: skip
         self.show(f"tick {k}/{total} {text}", now - self._start)
 
     def show(self, text: str, elapsed_s: float) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -17,7 +18,7 @@ from upaa.common.config import Config
 from upaa.common.wire import codec
 from upaa.common.wire.keys import SERVICES, Keys
 from upaa.common.wire.messages import Lifecycle, Message, Status
-from upaa.services.shell import zenoh_config
+from upaa.services.shell import procstat, zenoh_config
 from upaa.services.shell.realtime import tune_process
 from upaa.services.shell.rejects import RateLimitedLog, try_decode
 from upaa.services.shell.security import Credentials
@@ -112,7 +113,9 @@ class Node:
         self.session = zenoh.open(cfg_z)
         self.zid = str(self.session.zid())
         self.stop = threading.Event()
-        self.lifecycle = Lifecycle.INIT
+        self._lifecycle = Lifecycle.INIT
+        self.holds = 0  # times this service saw the system go into HOLD
+        self._cpu_since = (time.monotonic(), time.process_time())  # reset when real time begins
         self.ticks = 0
         self.deadline_misses = 0
         self.last_error = ""
@@ -173,12 +176,29 @@ class Node:
         # reply on our own key: on the query's key (upaa/r0/*/status) it would hide who answered
         query.reply(self.keys.status(self.service), codec.encode(self.status()), encoding=self._encoding)
 
+    @property
+    def lifecycle(self) -> Lifecycle:
+        return self._lifecycle
+
+    @lifecycle.setter
+    def lifecycle(self, value: Lifecycle) -> None:
+        self.holds += value == Lifecycle.HOLD and self._lifecycle != Lifecycle.HOLD
+        self._lifecycle = value
+
+    def process_metrics(self) -> dict[str, float]:
+        """pid, CPU percent of one core since the peers were READY, and resident memory [MB]."""
+        t0, cpu0 = self._cpu_since
+        wall = time.monotonic() - t0
+        cpu = 100.0 * (time.process_time() - cpu0) / wall if wall > 0 else 0.0
+        return {"pid": float(os.getpid()), "cpu_percent": cpu, "rss_mb": procstat.rss_mb(),
+                "holds": float(self.holds)}  # fmt: skip
+
     def status(self) -> Status:
+        metrics = {**self.process_metrics(), **self.metrics, **(self.metrics_fn() if self.metrics_fn else {})}
         return Status(
             service=self.service, lifecycle=self.lifecycle, ticks=self.ticks, rejected=self.rejected,
             deadline_misses=self.deadline_misses, last_error=self.last_error[: codec.MAX_STR],
-            config_hash=self.config_hash, zid=self.zid,
-            metrics={**self.metrics, **(self.metrics_fn() if self.metrics_fn else {})},
+            config_hash=self.config_hash, zid=self.zid, metrics=metrics,
         )  # fmt: skip
 
     @property
@@ -212,6 +232,7 @@ class Node:
         self.announce()
         self.wait_for_peers()
         tune_process(self.service, self.mode == "realtime")  # links up: real-time from here
+        self._cpu_since = (time.monotonic(), time.process_time())
 
     def wait_for_peers(self, timeout_s: float = PEERS_WAIT_S) -> None:
         """READY: every other service is alive and runs the same configuration as this one."""

@@ -20,10 +20,13 @@ _PR_SET_TIMERSLACK = 29  # prctl(2)
 
 
 class Samples:
-    """A preallocated ring of float samples: add() never allocates; the newest `capacity` are kept."""
+    """A preallocated ring of float samples: add() never allocates; the newest `capacity` are kept.
+
+    The ring is written once at creation (np.full, not np.zeros): its pages are then resident from the
+    start, so neither the first pass through them costs page faults nor RSS grows as the ring fills."""
 
     def __init__(self, capacity: int = 1 << 18) -> None:
-        self._buf = np.zeros(capacity)
+        self._buf = np.full(capacity, 0.0)
         self._n = 0
 
     def add(self, value: float) -> None:
@@ -51,10 +54,14 @@ class Samples:
 
 
 class Deadline:
-    """Absolute 500 Hz deadlines: next += period; sleep(next - now); overruns counted, never re-anchored."""
+    """Absolute 500 Hz deadlines: next += period; sleep(next - now); overruns counted.
 
-    def __init__(self, period_s: float) -> None:
-        self.period = period_s
+    The robot's clock never re-anchors (it catches up: a tick is simulated time). skip_missed drops the
+    deadlines a stall used up instead of running them back to back (a loop whose ticks mean nothing
+    in themselves, such as the supervisor's heartbeat)."""
+
+    def __init__(self, period_s: float, skip_missed: bool = False) -> None:
+        self.period, self.skip_missed = period_s, skip_missed
         self.next = time.monotonic()
         self.periods = Samples()
         self._last = self.next
@@ -70,6 +77,8 @@ class Deadline:
         self.periods.add(now - self._last)
         self._last = now
         late = int(left <= 0)
+        if self.skip_missed and now - self.next > self.period:
+            self.next = now
         self.overruns += late
         return late
 
@@ -83,21 +92,25 @@ class Deadline:
 
 
 class LatencyLog:
-    """End-to-end latencies (state(k) published -> speedj(k) received) and deadline misses."""
+    """End-to-end latencies (state(k) published -> speedj(k) received) and deadline misses, those
+    while RUNNING apart from the others (start-up, HOLD)."""
 
     def __init__(self) -> None:
         self.samples = Samples()
         self.misses = 0
-        self.ticks = 0
+        self.running_misses = 0
+        self.running_ticks = 0
 
     def add(self, seconds: float) -> None:
         self.samples.add(seconds)
 
-    def miss(self) -> None:
+    def miss(self, running: bool = True) -> None:
         self.misses += 1
+        self.running_misses += running
 
     def metrics(self) -> dict[str, float]:
-        out = {"misses": float(self.misses), "samples": float(self.samples.total)}
+        out = {"misses": float(self.misses), "running_misses": float(self.running_misses),
+               "running_ticks": float(self.running_ticks), "samples": float(self.samples.total)}  # fmt: skip
         out.update(self.samples.percentiles_us("e2e"))
         return out
 

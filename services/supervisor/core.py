@@ -11,6 +11,7 @@ from upaa.common.config import Config
 from upaa.common.law import tank
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
+from upaa.services.supervisor.holds import Holds, Verdict
 
 HISTORY = 256  # limits kept to check which ones a telemetry message used
 
@@ -23,8 +24,10 @@ class SupervisorInputs(NamedTuple):
     p_plus: PPlus | None  # newest estimator output (p_plus(k-1) in the tick contract)
     kill: bool = False
     reset: bool = False
-    stale: frozenset[str] = frozenset()  # inputs the shell found stale ("state", "telemetry", ...)
+    stale: frozenset[str] = frozenset()  # inputs the shell found stale ("state", "telemetry", "heartbeat")
     estimator_stale: bool = False
+    stale_age_ms: float = 0.0  # how long the stalest of them has been silent [ms]
+    now_s: float | None = None  # the shell's clock [s]; None: tick time k * dt (lockstep, in process)
 
 
 class SupervisorCore:
@@ -56,6 +59,9 @@ class SupervisorCore:
         s = cfg.supervisor
         self._power_a = 1.0 - math.exp(-self.dt / s.power_filter_s) if s.power_filter_s > 0 else 1.0
         self.measured_power_w = 0.0  # low-passed -F.v: what the robot puts into the world
+        self.holds = Holds(s)
+        self.now_s = 0.0
+        self._ft_stale_since_s: float | None = None  # when telemetry began to report a silent F/T source
 
     @property
     def vetoed(self) -> bool:
@@ -64,21 +70,20 @@ class SupervisorCore:
     def arm(self) -> None:
         """All services are READY: arm, then run once the F/T tare window has passed."""
         if self.lifecycle in (Lifecycle.INIT, Lifecycle.READY):
-            self.lifecycle = Lifecycle.ARMED
-            self.countdown = self.cfg.ft.tare_ticks
+            self._arm(self.cfg.ft.tare_ticks)
 
     def step(self, k: int, inp: SupervisorInputs) -> Limits:
+        self.now_s = k * self.dt if inp.now_s is None else inp.now_s
         if inp.telemetry is not None:
             self._integrate(inp.telemetry)
         self._approve_p_plus(inp)
-        reason = self._check(inp)
+        reason = self._check(inp) or self._grade_staleness(k, inp)
         if reason and not self.vetoed:
             self._latch(k, reason)
         elif inp.reset and self.vetoed and not reason:
             self.veto_reason = ""
-            self.lifecycle = Lifecycle.ARMED
-            self.countdown = self.cfg.ft.tare_ticks
-        self._advance_lifecycle(inp.state)
+            self._arm(self.cfg.ft.tare_ticks)
+        self._advance_lifecycle(inp)
         limits = Limits(
             seq=k,
             p_plus_w=self.p_plus.copy(),
@@ -88,20 +93,56 @@ class SupervisorCore:
             lifecycle=self.lifecycle,
             veto=self.vetoed,
             veto_reason=self.veto_reason,
+            hold_reason=self.holds.cause() if self.lifecycle == Lifecycle.HOLD else "",
+            holds=len(self.holds.done) + self.holds.active,
         )
         self._history[k % HISTORY] = self.p_plus
         self._history_seq[k % HISTORY] = k
         return limits
 
+    def _arm(self, countdown: int) -> None:
+        self.lifecycle, self.countdown = Lifecycle.ARMED, countdown
+
+    def _grade_staleness(self, k: int, inp: SupervisorInputs) -> str:
+        """RUNNING or in HOLD: a stale input holds; fresh again for resume_ticks, it re-arms; too long or
+        too often, it latches its stale_* veto. Before RUNNING staleness is not checked."""
+        if self.vetoed or self.lifecycle not in (Lifecycle.RUNNING, Lifecycle.HOLD):
+            return ""
+        cause, age_ms = self._stale_input(inp)
+        verdict = self.holds.step(k, cause, age_ms, self.now_s)
+        if verdict is Verdict.LATCH:
+            return "stale_" + cause
+        if verdict is Verdict.HOLD:
+            self.lifecycle = Lifecycle.HOLD
+        elif verdict is Verdict.RESUME:
+            self._arm(2)  # HOLD -> one ARMED tick -> RUNNING; the controller re-anchors while not RUNNING
+        return ""
+
+    def _stale_input(self, inp: SupervisorInputs) -> tuple[str, float]:
+        """(the stale input, how long it has been silent [ms]), or ("", 0.0) when all are fresh."""
+        tel = inp.telemetry
+        if tel is not None and not tel.ft_stale:
+            self._ft_stale_since_s = None
+        elif tel is not None and self._ft_stale_since_s is None:
+            self._ft_stale_since_s = self.now_s
+        if inp.stale:
+            return sorted(inp.stale)[0], inp.stale_age_ms
+        if self._ft_stale_since_s is not None:  # the controller saw the F/T source silent for timeout_ms
+            return "ft", 1e3 * (self.now_s - self._ft_stale_since_s) + self.cfg.ft.timeout_ms
+        return "", 0.0
+
     def _latch(self, k: int, reason: str) -> None:
         self.veto_reason, self.veto_tick = reason, k
         self.vetoes.append((k, reason))
         self.lifecycle = Lifecycle.STOPPED
+        self.holds.end(self.now_s)  # a hold in progress ends with the veto
 
-    def _advance_lifecycle(self, st: RobotState | None) -> None:
-        """ARMED counts down to RUNNING only while the robot reports a normal safety mode."""
+    def _advance_lifecycle(self, inp: SupervisorInputs) -> None:
+        """ARMED counts down to RUNNING only while every input is fresh and the robot reports a normal
+        safety mode (so RUNNING never begins on a silent robot or controller)."""
+        st = inp.state
         robot_ok = st is None or st.safety_mode == SAFETY_MODE_NORMAL
-        if self.lifecycle == Lifecycle.ARMED and robot_ok:
+        if self.lifecycle == Lifecycle.ARMED and robot_ok and not inp.stale:
             self.countdown -= 1
             if self.countdown <= 0:
                 self.lifecycle = Lifecycle.RUNNING
@@ -139,20 +180,15 @@ class SupervisorCore:
         return self._estimator_silent_s > 0.0
 
     def _check(self, inp: SupervisorInputs) -> str:
-        """The first failed check's reason code, or "" when everything is clear."""
+        """The first failed check that latches at once (staleness is graded apart), or "" when clear."""
         if inp.kill:
             return "kill"
-        running = self.lifecycle == Lifecycle.RUNNING
-        if running and inp.stale:
-            return "stale_" + sorted(inp.stale)[0]
         tel, st = inp.telemetry, inp.state
-        if tel is not None and running and tel.ft_stale:
-            return "stale_ft"
-        if tel is not None and running and tel.running:
+        if tel is not None and self.lifecycle == Lifecycle.RUNNING and tel.running:
             reason = self._check_telemetry(tel)
             if reason:
                 return reason
-        if st is not None and running:
+        if st is not None and self.lifecycle in (Lifecycle.RUNNING, Lifecycle.HOLD):
             return self._check_state(st)
         return ""
 

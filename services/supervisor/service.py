@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import logging
+import math
 import time
 
 from upaa.common.tick import M_AXES
-from upaa.common.wire.messages import Kill, PPlus, Reset, RobotState, Telemetry, Veto
-from upaa.services.shell.node import Mailbox, Node, Replies, run_service, serve
+from upaa.common.wire.messages import Kill, Lifecycle, PPlus, Reset, RobotState, Telemetry, Veto
+from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
 from upaa.services.shell.realtime import Deadline, GcPacer
 from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
+
+log = logging.getLogger("upaa.supervisor")
+
+
+def age(arrival: Arrival | None, now: float) -> float:
+    """Seconds since the newest message arrived (infinite before the first)."""
+    return math.inf if arrival is None else now - arrival.t
 
 
 class SupervisorShell:
@@ -30,6 +39,8 @@ class SupervisorShell:
         self.kills_seen = self.resets_seen = 0
         self.seq = 0
         self.fallback_since_s = 0.0
+        self.was_holding = False
+        node.metrics.update(self.core.holds.totals(0.0)._asdict())
 
     def operator(self) -> tuple[bool, bool]:
         """(kill, reset) requests that arrived since the last step."""
@@ -43,7 +54,9 @@ class SupervisorShell:
         self.limits.send(k, limits)
         self.node.lifecycle, self.node.ticks = limits.lifecycle, k + 1
         if limits.veto and not was:
-            self.node.last_error = f"veto {limits.veto_reason} at tick {k}"
+            why = f" ({self.core.holds.why_latched})" if limits.veto_reason.startswith("stale_") else ""
+            self.node.last_error = f"veto {limits.veto_reason} at tick {k}{why}"
+            log.warning("%s", self.node.last_error)
             self.put_veto(Veto(k, limits.veto_reason, time.monotonic()))
         fallback = self.core.estimator_fallback()
         if fallback != (self.fallback_since_s > 0.0):  # when it engaged, by this process's monotonic clock
@@ -51,6 +64,12 @@ class SupervisorShell:
         m = self.node.metrics  # updated in place: no new dict per tick; status() copies it
         m["tank_energy_j"], m["estimator_fallback"] = limits.tank_energy_j, float(fallback)
         m["estimator_fallback_since_s"] = self.fallback_since_s
+        holding = limits.lifecycle == Lifecycle.HOLD
+        if holding != self.was_holding:  # at most max_holds_per_min a minute: cheap enough to log
+            log.info("%s at tick %d", f"HOLD ({limits.hold_reason})" if holding else "HOLD ended", k)
+        if holding or self.was_holding:  # the hold figures change only while one goes on, or ends
+            m.update(self.core.holds.totals(self.core.now_s)._asdict())
+        self.was_holding = holding
 
     def lockstep_step(self, tel: Telemetry) -> None:
         """Tick k: telemetry(k), state(k) and p_plus(k-1), exactly the in-process inputs."""
@@ -61,23 +80,29 @@ class SupervisorShell:
         self.publish(k, SupervisorInputs(tel, state, p_plus, kill, reset))
 
     def run_realtime(self) -> None:
-        """Every 2 ms: integrate what arrived, check freshness by wall clock, publish the heartbeat."""
-        clock, limit_s = Deadline(self.cfg.robot.dt_s), self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
-        handled, pacer = -1, GcPacer()
+        """Every 2 ms: integrate what arrived, grade freshness by wall clock, publish the heartbeat.
+
+        A gap in this loop itself (the process was not scheduled) counts as a stale "heartbeat": the
+        robot saw old limits and stopped, so the system holds and re-arms as for any stale input."""
+        clock = Deadline(self.cfg.robot.dt_s, skip_missed=True)
+        limit_s = self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
+        handled, pacer, last = -1, GcPacer(), time.monotonic()
         while not self.node.stop.is_set():
             self.node.deadline_misses += clock.wait()
             pacer.tick()
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
-            stale = frozenset(name for name, a in (("state", state), ("telemetry", tel))
-                              if a is None or now - a.t > limit_s)  # fmt: skip
+            ages = {"heartbeat": now - last, "state": age(state, now), "telemetry": age(tel, now)}
+            last = now
+            stale = frozenset(name for name, a in ages.items() if a > limit_s)
             fresh_tel = tel.msg if tel is not None and tel.msg.seq > handled else None
             if fresh_tel is not None:
                 handled = fresh_tel.seq
             kill, reset = self.operator()
             inputs = SupervisorInputs(
                 fresh_tel, state.msg if state else None, pp.msg if pp else None, kill, reset, stale,
-                estimator_stale=pp is None or now - pp.t > limit_s,
+                estimator_stale=age(pp, now) > limit_s, now_s=now,
+                stale_age_ms=1e3 * max((ages[n] for n in stale), default=0.0),
             )  # fmt: skip
             self.publish(self.seq, inputs)
             self.seq += 1

@@ -22,11 +22,9 @@ from upaa.services.shell import zenoh_config as zc
 from upaa.services.shell.security import Credentials
 
 pytestmark = pytest.mark.integration
-# Holding still while RUNNING: every speedj the robot obeys would show as motion. These tests are
-# about who may do what, not timing: 100 ms staleness limits (20 ms by default) keep a CI machine's
-# scheduling stalls from latching stale_* vetoes, which would mask what is under test.
-HOLD = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600",
-        "supervisor.heartbeat_timeout_ms=100", "robot.watchdog_ms=100"]  # fmt: skip
+# Holding still while RUNNING: every speedj the robot obeys would show as motion. The shipped limits:
+# a stall of the host may bring a HOLD, which re-arms by itself; a latched stale_* veto fails the test.
+STILL_TASK = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600"]
 STILL = 1e-3  # [m/s]
 
 
@@ -150,32 +148,22 @@ def test_a_peer_without_credentials_is_isolated(secure_router):
 
 
 def settled_secure_system(settle_s: float = 3.0) -> System:
-    """A started secure system that is RUNNING and then held settle_s without a veto, or an error.
-
-    Its start-up can latch a stale_* veto (every message takes two router hops, and the first
-    seconds stall: robot clock periods up to 11 ms were seen): the fail-safe working. The tests
-    need a system that is not vetoed, so a fresh one is tried, three times at most.
-    """
-    reasons = []
-    for _ in range(3):
-        system = System(load_config(overrides=HOLD), "realtime", secure=True).__enter__()
-        try:
-            deadline = time.monotonic() + 120
-            robot = lambda s=system: status_or_none(s, "robot") or {}  # noqa: E731
-            while robot().get("lifecycle") != "RUNNING" or not system.collector.limits:
-                system.check_alive()
-                assert time.monotonic() < deadline, "the secure system never reached RUNNING"
-                time.sleep(0.2)
-            time.sleep(settle_s)
-            veto = system.collector.veto()
-            if veto is None:
-                return system
-            reasons.append(veto.veto_reason)
-        except BaseException:
-            system.close()
-            raise
+    """A started secure system that is RUNNING and then held settle_s without a veto, or an error."""
+    system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
+    try:
+        deadline = time.monotonic() + 120
+        robot = lambda: status_or_none(system, "robot") or {}  # noqa: E731
+        while robot().get("lifecycle") != "RUNNING" or not system.collector.limits:
+            system.check_alive()
+            assert time.monotonic() < deadline, "the secure system never reached RUNNING"
+            time.sleep(0.2)
+        time.sleep(settle_s)
+        veto = system.collector.veto()
+        assert veto is None, f"the secure system latched a veto at start-up: {veto.veto_reason}"
+    except BaseException:
         system.close()
-    raise AssertionError(f"every secure start-up was vetoed: {reasons}")
+        raise
+    return system
 
 
 @pytest.fixture(scope="module")
@@ -301,45 +289,17 @@ def supervisor_state(system: System) -> tuple[str, str]:
     return st.get("lifecycle", ""), st.get("last_error", "")
 
 
-def stalled(last_error: str) -> bool:
-    """A stale_* veto: a scheduling stall on a loaded machine (the fail-safe working), not a command."""
-    return last_error.startswith("veto stale_")
-
-
-def running(system: System, timeout_s: float = 20.0) -> str:
-    """Bring the supervisor to RUNNING and return its last_error then.
-
-    A stale_* veto that a stall latched (the recorder, lagging, may not show it yet) is reset as the
-    operator: these tests are about who may command, and they need a RUNNING system to say so. Any
-    other reason for STOPPED fails here, with the reason.
-    """
+def running(system: System, timeout_s: float = 20.0) -> None:
+    """Wait until the supervisor is RUNNING (after a reset the robot unlocks its protective stop only
+    after 5 s, then ARMED counts down); STOPPED by anything but the tests' own kill fails here."""
     lifecycle, err = supervisor_state(system)
-    if lifecycle == "STOPPED":
-        assert stalled(err), f"the supervisor is STOPPED ({err!r}) before the test"
-        operator = client(system.endpoint, "operator")
-        try:
-            send(operator, system.keys.reset, Reset(time.monotonic(), "test-recovery"))
-        finally:
-            operator.close()
-    # after a reset the robot unlocks its protective stop only after 5 s, then ARMED counts down
+    assert lifecycle != "STOPPED" or err.startswith("veto kill "), f"the supervisor is STOPPED ({err!r})"
     _wait(lambda: supervisor_state(system)[0] == "RUNNING", timeout_s, "the supervisor to be RUNNING")
-    return supervisor_state(system)[1]
 
 
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
-    """Three attempts at most: one that a stall's stale_* veto interrupts says nothing, and is retried."""
-    interrupted = []
-    for _ in range(3):
-        before = running(held)
-        try:
-            _kill_and_reset_rules(held)
-            return
-        except AssertionError:
-            err = supervisor_state(held)[1]
-            if err == before or not stalled(err):
-                raise
-            interrupted.append(err)
-    pytest.fail(f"every attempt was interrupted by a stall's veto: {interrupted}")
+    running(held)
+    _kill_and_reset_rules(held)
 
 
 def _kill_and_reset_rules(held: System) -> None:
@@ -353,7 +313,7 @@ def _kill_and_reset_rules(held: System) -> None:
             send(s, keys.kill, Kill(time.monotonic(), f"by-{who}", "test"))
             send(s, keys.reset, Reset(time.monotonic(), f"by-{who}"))
         time.sleep(0.5)
-        assert supervisor_state(held)[0] == "RUNNING", "a controller's or observer's veto or kill worked"
+        assert supervisor_state(held)[0] != "STOPPED", "a controller's or observer's veto or kill worked"
         assert witness.saw(b"by-controller") == 0 and witness.saw(b"by-observer") == 0
         assert max(robot_speeds_since(held, time.monotonic() - 0.4)) < STILL
         # The operator's kill passes and latches the veto; the controller's reset then does nothing.

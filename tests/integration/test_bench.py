@@ -42,3 +42,21 @@ def test_bench_host_stops_its_busy_loops(monkeypatch):
     result = bench_host.run(args)
     assert len(started) >= 1 and all(p.poll() is not None for p in started)
     assert {r["measure"] for r in result["rows"]} >= {"wake-up period max (every core busy)"}
+
+
+def test_bench_soak_runs_both_phases_and_reports_every_figure(tmp_path):
+    argv = [sys.executable, "-m", "upaa", "bench", "soak", "--duration", "4", "--out", str(tmp_path)]
+    done = subprocess.run(argv, cwd=procs.REPO, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "soak alone: tick" in done.stderr and "soak every core busy: tick" in done.stderr  # progress
+    result = json.loads((tmp_path / "soak.json").read_text())
+    alone, busy = result["details"]["phases"]
+    for phase in (alone, busy):
+        assert phase["sim_time_s"] >= 3.0 and phase["latched_vetoes"] in (0, 1)
+        assert set(phase["cpu_percent"]) == {"router", "robot", "controller", "supervisor", "estimator",
+                                             "recorder"}  # fmt: skip
+        assert set(phase["rss_growth_mb"]) == set(phase["cpu_percent"])
+        assert phase["e2e_latency_us"]["p50"] > 0.0 and phase["holds"] >= 0
+    measures = {r["measure"] for r in result["rows"]}
+    assert {"latched vetoes (alone)", "latched vetoes (every core busy)", "CPU total (alone)",
+            "RSS growth robot (alone)", "deadline misses while RUNNING (alone)"} <= measures  # fmt: skip

@@ -12,7 +12,6 @@ import zenoh
 
 from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
-from tests.integration.stalls import retry_stalls
 from upaa.common.config import load_config
 from upaa.common.law.reference import nominal_duration_s
 from upaa.common.wire.messages import Limits
@@ -23,11 +22,9 @@ from upaa.services.shell.security import Credentials
 
 pytest.importorskip("yaml")
 pytestmark = pytest.mark.integration
-# The test's only additions. It is about the compose file (commands, environment, healthchecks), not
-# timing: 100 ms staleness limits (20 ms by default, which test_system.py tests) keep a busy CI host's
-# stalls from latching stale_* vetoes; one CI run latched three in a row at 20 ms.
-SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2",
-         "UPAA__SUPERVISOR__HEARTBEAT_TIMEOUT_MS": "100", "UPAA__ROBOT__WATCHDOG_MS": "100"}  # fmt: skip
+# The test's only additions: the point mass and a short push. The limits are the shipped ones; a stall
+# of the host may bring a HOLD, never a latched stale_* veto.
+SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
 
 
@@ -53,11 +50,8 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push():
-    """A realtime push that a stall's stale_* veto ends says nothing about the compose file: it is
-    run afresh (tests/integration/stalls.py)."""
-    veto, stalls = retry_stalls(lambda: compose_push(load()),
-                                lambda v: v is not None and v.veto_reason.startswith("stale_"))  # fmt: skip
-    assert veto is None, (veto, [v.veto_reason for v in stalls])
+    veto = compose_push(load())
+    assert veto is None, veto
 
 
 def compose_push(compose: dict) -> Limits | None:

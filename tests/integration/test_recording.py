@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from tests.integration import procs
-from tests.integration.stalls import retry_stalls
 from upaa.common.config import load_config
 from upaa.common.wire import codec
 from upaa.common.wire.keys import Keys
@@ -324,11 +323,11 @@ def test_the_progress_line_off_a_terminal_comes_every_10_s(capsys) -> None:
 def test_the_upaa_up_cli_recorded_by_upaa_record_opens_replays_and_plots(router, tmp_path) -> None:
     """The user's path, every step a CLI process: `upaa up` (realtime), `upaa record` beside it, then
     the file through the mcap library, `upaa replay` into another router, and `upaa plot`."""
-    out = tmp_path / "up.mcap"  # a stall's stale_* veto ends `upaa up` early: run afresh (stalls.py)
-    (rec, ended), stalls = retry_stalls(lambda: record_upaa_up(out), lambda r: "stale_" in r[1])
-    assert rec.returncode == 0 and not ended, (rec.stderr, ended, [e for _, e in stalls])
+    out = tmp_path / "up.mcap"
+    rec, ended = record_upaa_up(out)
+    assert rec.returncode == 0 and not ended, (rec.stderr, ended)
     summary = json.loads(rec.stdout.strip().splitlines()[-1])
-    # 2 s at 500 Hz on every key; a stall's veto in them adds its own key (supervisor/veto)
+    # 2 s at 500 Hz on every key
     assert summary["messages"] > 1000 and summary["channels"] >= len(TOPICS), summary
     header, _, meta, msgs = read_all(out)
     assert header.library.startswith("upaa ") and len(msgs) == summary["messages"]
@@ -351,10 +350,8 @@ def upaa_cli(*args: str) -> subprocess.CompletedProcess:
 def record_upaa_up(out: Path) -> tuple[subprocess.CompletedProcess, str]:
     """`upaa record` for 2 s of a realtime `upaa up`; with the output of `upaa up` if it ended first."""
     port = zenoh_config.free_port()
-    # about recording, not timing: 100 ms staleness limits, as in test_access_control.py's HOLD
     system = procs.start_module("upaa", "up", "--env", "pointmass", "--port", str(port),
-                                "--set", "task.distance=1.0", "--set", "supervisor.heartbeat_timeout_ms=100",
-                                "--set", "robot.watchdog_ms=100")  # fmt: skip
+                                "--set", "task.distance=1.0")  # fmt: skip
     try:
         system.wait_for_line(r"^upaa up: router on tcp/127\.0\.0\.1:\d+$", timeout_s=120)
         rec = upaa_cli("record", str(out), "--router", zenoh_config.endpoint(port), "--duration", "2")

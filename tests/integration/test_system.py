@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 
 from tests.integration import procs
-from tests.integration.stalls import retry_stalls
-from upaa.common.config import load_config
+from tests.integration.realtime import (
+    POINTMASS,
+    STOPPED,
+    cfg,
+    first_stopped_after,
+    moving_system,
+    newest,
+    speed,
+    wait_until,
+)
 from upaa.common.wire import codec
 from upaa.common.wire.messages import Limits, RobotState, SpeedJ
 from upaa.services.runs.distributed import System, run_distributed
@@ -18,87 +26,6 @@ from upaa.services.runs.inprocess import first_divergence, run_inprocess
 from upaa.services.shell import client as tools
 
 pytestmark = pytest.mark.integration
-
-POINTMASS = ['robot.env="pointmass"']
-LONG = [*POINTMASS, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10.0, 1.5]", "tank.initial_j=100",
-        "tank.t_max_j=200"]  # fmt: skip
-STOPPED = 1e-3  # [m/s]: "stopped" is a TCP speed below 1 mm/s
-
-
-def cfg(*sets, controller="upaa"):
-    return load_config(overrides=list(sets), controller=controller)
-
-
-def speed(state: RobotState) -> float:
-    return float(np.linalg.norm(state.actual_TCP_speed[:3]))
-
-
-def wait_until(system: System, predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        system.check_alive()
-        time.sleep(0.002)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
-def newest(system: System) -> tuple[RobotState, float]:
-    k = max(system.collector.state)
-    return system.collector.state[k], system.collector.state_t[k]
-
-
-def first_stopped_after(system: System, t0: float):
-    """An upper bound on the robot's own time of the first state it produced after t0 with a TCP
-    speed below 1 mm/s.
-
-    The realtime stand-in stamps state.timestamp with its measured time since its start, at each
-    tick. Every state arrives after it was made, so its start is at most min(arrival - timestamp),
-    and start + timestamp bounds the tick's time from above, to within the fastest delivery. The
-    figure leaves out how long the stopped state took to reach this process (up to seconds on a
-    loaded CI machine).
-    """
-    states, arrivals = dict(system.collector.state), dict(system.collector.state_t)
-    start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
-    for k in sorted(states):
-        t = start + states[k].timestamp
-        if t > t0 and speed(states[k]) < STOPPED:
-            return t
-    return None
-
-
-class StaleStart(AssertionError):
-    """A realtime system latched a stale_* veto before the test could begin."""
-
-
-def moving_system(mode="realtime", attempts: int = 3):
-    """A started system whose push is under way; the caller closes it (it closes itself on failure).
-
-    A realtime start can latch a stale_* veto before or just as the push begins (a scheduling stall
-    on a loaded 2-core machine): that is the fail-safe working, so a fresh system is tried, up to
-    attempts in all. Any other failure is raised at once.
-    """
-    reasons = []
-    for _ in range(attempts):
-        system = System(cfg(*LONG), mode).__enter__()
-        try:
-            wait_until(system, lambda s=system: pushing_or_stale(s), 60.0, "the push")
-            return system
-        except StaleStart as exc:
-            reasons.append(str(exc))
-            system.close()
-        except BaseException:
-            system.close()
-            raise
-    raise AssertionError(f"every realtime start latched a stale veto: {reasons}")
-
-
-def pushing_or_stale(system: System) -> bool:
-    veto = system.collector.veto()
-    if veto is not None and veto.veto_reason.startswith("stale_"):
-        raise StaleStart(veto.veto_reason)
-    return bool(system.collector.state) and speed(newest(system)[0]) > 0.03
 
 
 @pytest.mark.parametrize("env", ["pointmass", "mujoco"])
@@ -116,13 +43,15 @@ def test_lockstep_run_equals_the_inprocess_run(env):
 
 def test_realtime_run_completes_and_reports_its_deadline_misses():
     c = cfg(*POINTMASS, "task.distance=0.3")
-    s, stalls = retry_stalls(lambda: run_distributed(c, "realtime").summary,
-                             lambda s: s["veto_reason"].startswith("stale_"))  # fmt: skip
+    s = run_distributed(c, "realtime").summary
     local = run_inprocess(c).summary
-    assert not s["vetoed"] and s["veto_reason"] == "", ([x["veto_reason"] for x in stalls], s)
+    assert not s["vetoed"] and s["veto_reason"] == "", s  # holds are allowed; a latched veto never
     # late commands are applied late, so the realtime push differs a little from the lockstep one
     assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03)
-    assert 0.0 <= s["deadline_miss_ratio"] <= 1.0
+    assert 0.0 <= s["deadline_miss_ratio"] <= 1.0 and s["startup_missed_ticks"] >= 0
+    assert s["holds"] >= 0 and s["hold_time_s"] >= 0.0 and s["longest_hold_ms"] >= 0.0
+    assert set(s["cpu_percent"]) == {"router", "robot", "controller", "supervisor", "estimator", "recorder"}
+    assert all(v > 0.0 for v in s["cpu_percent"].values()), s["cpu_percent"]
     assert 0.0 < s["e2e_latency_us"]["p50"] <= s["e2e_latency_us"]["p99"] <= s["e2e_latency_us"]["max"]
 
 
@@ -168,10 +97,8 @@ def test_losing_a_process_stops_the_robot(victim, limit_ms):
 
 
 def test_losing_the_estimator_engages_the_fallback_within_100_ms():
-    """A stall's stale_* veto in the 0.5 s after the kill (seen once on a loaded CI machine) says
-    nothing about the fallback: retried on a fresh system (tests/integration/stalls.py)."""
-    lim, stalls = retry_stalls(estimator_killed, lambda lim: lim.veto_reason.startswith("stale_"))
-    assert not lim.veto, (lim.veto_reason, [x.veto_reason for x in stalls])
+    lim = estimator_killed()
+    assert not lim.veto, lim.veto_reason
     assert np.all(lim.p_plus_w <= cfg().controller.p_max)
 
 

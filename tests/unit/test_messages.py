@@ -167,7 +167,7 @@ def test_sample_round_trip_and_as_dict(cls):
     msg = sample(cls)
     assert same(M.decode(cls, M.encode(msg)), msg)
     d = M.as_dict(msg)
-    assert d["s"] == M.schema_of(cls) and d["v"] == 1
+    assert d["s"] == M.schema_of(cls) and d["v"] == M.version_of(cls) >= 1
     import json
 
     json.dumps(d)
@@ -223,7 +223,8 @@ def test_wrong_schema_version_and_fields(cls):
     other = next(c for c in ALL if c is not cls)
     with pytest.raises(M.DecodeError, match="schema"):
         M.decode(cls, M.encode(sample(other)))
-    for bad in ({**d, "v": 2}, {**d, "v": True}, {**d, "v": "1"}):
+    v = M.version_of(cls)
+    for bad in ({**d, "v": v + 1}, {**d, "v": v - 1}, {**d, "v": True}, {**d, "v": str(v)}):
         with pytest.raises(M.DecodeError, match="version"):
             M.decode(cls, pack(bad))
     with pytest.raises(M.DecodeError, match="unexpected field"):

@@ -1,0 +1,104 @@
+"""Helpers for the realtime system tests: a system under way, waiting on it, and when the robot stopped.
+
+Realtime tests run the shipped limits. A stall of the host may bring a HOLD (the robot stops and the
+run re-arms by itself); a latched stale_* veto is a failure, never retried.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from upaa.common.config import load_config
+from upaa.common.wire.messages import Lifecycle, RobotState
+from upaa.services.runs.distributed import System
+
+POINTMASS = ['robot.env="pointmass"']
+LONG = [*POINTMASS, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10.0, 1.5]", "tank.initial_j=100",
+        "tank.t_max_j=200"]  # fmt: skip
+STOPPED = 1e-3  # [m/s]: "stopped" is a TCP speed below 1 mm/s
+
+
+def cfg(*sets, controller="upaa"):
+    return load_config(overrides=list(sets), controller=controller)
+
+
+def speed(state: RobotState) -> float:
+    return float(np.linalg.norm(state.actual_TCP_speed[:3]))
+
+
+def wait_until(system, predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        system.check_alive()
+        time.sleep(0.002)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def newest(system: System) -> tuple[RobotState, float]:
+    k = max(system.collector.state)
+    return system.collector.state[k], system.collector.state_t[k]
+
+
+def first_stopped_after(system: System, t0: float):
+    """An upper bound on the robot's own time of the first state it produced after t0 with a TCP
+    speed below 1 mm/s.
+
+    The realtime stand-in stamps state.timestamp with its measured time since its start, at each
+    tick. Every state arrives after it was made, so its start is at most min(arrival - timestamp),
+    and start + timestamp bounds the tick's time from above, to within the fastest delivery. The
+    figure leaves out how long the stopped state took to reach this process (up to seconds on a
+    loaded CI machine).
+    """
+    states, arrivals = dict(system.collector.state), dict(system.collector.state_t)
+    start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
+    for k in sorted(states):
+        t = start + states[k].timestamp
+        if t > t0 and speed(states[k]) < STOPPED:
+            return t
+    return None
+
+
+def moving_system(*sets: str, mode: str = "realtime") -> System:
+    """A started system whose push is under way; the caller closes it (it closes itself on failure)."""
+    system = System(cfg(*(sets or LONG)), mode).__enter__()
+    try:
+        wait_until(system, lambda: pushing(system), 60.0, "the push")
+    except BaseException:
+        system.close()
+        raise
+    return system
+
+
+def pushing(system: System) -> bool:
+    veto = system.collector.veto()
+    assert veto is None, f"a veto latched before the push was under way: {story(system)}"
+    return bool(system.collector.state) and speed(newest(system)[0]) > 0.03
+
+
+def holds_after(system: System, seq: int) -> list[tuple[int, str]]:
+    """(first supervisor tick, cause) of every HOLD in the limits after supervisor tick seq."""
+    limits = system.collector.limits.copy()
+    out, previous = [], None
+    for k in sorted(k for k in limits if k > seq):
+        lim = limits[k]
+        if lim.lifecycle == Lifecycle.HOLD and (previous is None or previous.lifecycle != Lifecycle.HOLD):
+            out.append((k, lim.hold_reason))
+        previous = lim
+    return out
+
+
+def story(system: System) -> str:
+    """The supervisor's lifecycle changes, for an assertion message: "tick LIFECYCLE[:reason]" each."""
+    limits, out, previous = system.collector.limits.copy(), [], None
+    for k in sorted(limits):
+        lim = limits[k]
+        now = (Lifecycle(lim.lifecycle).name, lim.hold_reason or lim.veto_reason)
+        if now != previous:
+            out.append(f"{k} {now[0]}" + (f":{now[1]}" if now[1] else ""))
+        previous = now
+    return ", ".join(out[-12:])
