@@ -36,6 +36,13 @@ def wait_free(port: int, timeout_s: float = 10.0) -> bool:
     return True
 
 
+def wait_until(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(0.05)
+
+
 def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
     pytest.importorskip("rtde_receive")
     if not wait_free(UR_RTDE_PORT):
@@ -60,9 +67,12 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
         time.sleep(0.3)
         system.check_alive()
         assert max(system.collector.state) > ticks, "the stand-in stopped after a garbage client"
-        by_ts = {
-            st.timestamp: st for st in system.collector.state.copy().values()
-        }  # the Zenoh state of each tick
+        # the test's own subscriber (an ordinary process beside SCHED_FIFO services) may lag: wait
+        # until it holds the newest tick the RTDE clients read, then index the Zenoh state by time
+        newest_ts = max(s["ts"] for child in (default, explicit) for s in samples(child))
+        wait_until(lambda: max(st.timestamp for st in system.collector.state.copy().values()) >= newest_ts,
+                   30.0, "the test's subscriber to catch up")  # fmt: skip
+        by_ts = {st.timestamp: st for st in system.collector.state.copy().values()}
         garbage = None
         for _ in range(20):  # metrics are refreshed every 250 ticks (0.5 s)
             reply = system.status("robot", 1.0)

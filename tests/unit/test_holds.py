@@ -161,3 +161,37 @@ def test_a_hold_never_latches_a_real_check():
         1, SupervisorInputs(None, None, None, kill=True, stale=frozenset({"state"}), stale_age_ms=40)
     )
     assert lim.veto and lim.veto_reason == "kill" and lim.lifecycle == Lifecycle.STOPPED
+
+
+def running_supervisor():
+    """A supervisor core brought to RUNNING by fresh, empty ticks."""
+    sup = make_cores(CFG).supervisor
+    sup.arm()
+    k = 0
+    while sup.lifecycle != Lifecycle.RUNNING:
+        sup.step(k, SupervisorInputs(None, None, None))
+        k += 1
+    return sup, k
+
+
+def test_a_silent_estimator_is_answered_by_the_fallback_not_by_a_hold():
+    sup, k = running_supervisor()
+    for j in range(k, k + 2000):  # 4 s without the estimator: held, then decaying
+        lim = sup.step(j, SupervisorInputs(None, None, None, estimator_stale=True))
+        assert lim.lifecycle == Lifecycle.RUNNING and not lim.veto
+    assert sup.estimator_fallback()
+    lim = sup.step(k + 2000, SupervisorInputs(None, None, None, stale=frozenset({"state"}), stale_age_ms=25))
+    assert lim.lifecycle == Lifecycle.HOLD and lim.hold_reason == "state" and lim.holds == 1  # the control
+
+
+def test_armed_counts_down_only_while_every_input_is_fresh():
+    sup = make_cores(CFG).supervisor
+    sup.arm()
+    silent = SupervisorInputs(None, None, None, stale=frozenset({"state"}), stale_age_ms=float("inf"))
+    for k in range(10 * CFG.ft.tare_ticks):  # a robot that never spoke: never RUNNING, never a veto
+        lim = sup.step(k, silent)
+        assert lim.lifecycle == Lifecycle.ARMED and not lim.veto
+    ticks = 0
+    while sup.step(ticks, SupervisorInputs(None, None, None)).lifecycle == Lifecycle.ARMED:
+        ticks += 1
+    assert ticks == CFG.ft.tare_ticks - 1  # then the tare window, as at any start
