@@ -186,7 +186,10 @@ class System:
         except ChildError as exc:
             raise UpError(str(exc)) from None
         usrpwd = self.credentials("observer").usrpwd() if self.secure else None
-        self.session = zenoh.open(zenoh_config.build("client", connect=[self.endpoint], usrpwd=usrpwd))
+        # A peer (not secure): the services send to it directly instead of through the router, which
+        # then forwards nothing at 500 Hz. Secure: a client, so the router's access control sees it.
+        zmode = "client" if self.secure else "peer"
+        self.session = zenoh.open(zenoh_config.build(zmode, connect=[self.endpoint], usrpwd=usrpwd))
         self._handles = self.collector.attach(self.session)
         args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
         args += ["--lowlatency"] if self.lowlatency else []
