@@ -2,20 +2,29 @@
 
 from __future__ import annotations
 
+import threading
+
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import PPlus, Telemetry
 from upaa.services.estimator.core import EstimatorCore
-from upaa.services.shell.node import Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
 
 
 class EstimatorShell:
-    """Answers each telemetry(k) with p_plus(k); a repeated telemetry(k) gets the same answer again."""
+    """Answers each telemetry(k) with p_plus(k); a repeated telemetry(k) gets the same answer again.
+
+    realtime: in Zenoh's callback thread, as each telemetry arrives (no hand-off to a main thread:
+    one thread wake-up per tick instead of two). lockstep: serve(), in seq order.
+    """
 
     def __init__(self, node: Node) -> None:
         self.node = node
         self.core = EstimatorCore(node.cfg)
         self.telemetry = Mailbox()
-        node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES)
+        self.inline = node.mode == "realtime"
+        self.lock, self.ready, self.last = threading.Lock(), False, -1
+        node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES,
+                       on_arrival=self.on_telemetry if self.inline else None)  # fmt: skip
         self.replies = Replies(node.publisher(node.keys.p_plus))
 
     def handle(self, tel: Telemetry) -> None:
@@ -23,9 +32,33 @@ class EstimatorShell:
         self.node.ticks += 1
         self.replies.send(tel.seq, PPlus(out.seq, out.p_plus_w.copy()))
 
+    def on_telemetry(self, arrival: Arrival) -> None:
+        """Realtime: each new telemetry(k) at once, in seq order (an older or repeated one is skipped)."""
+        with self.lock:
+            if self.ready and not self.node.stop.is_set():  # else kept in the mailbox for run()
+                self._handle_newer(arrival.msg)
+
+    def _handle_newer(self, tel: Telemetry) -> None:
+        if tel.seq > self.last:
+            self.handle(tel)
+            self.last = tel.seq
+
     def run(self) -> None:
         self.node.join()
-        serve(self.node, self.telemetry, self.handle, self.replies.resend, every=True)
+        if not self.inline:
+            serve(self.node, self.telemetry, self.handle, self.replies.resend, every=True)
+            return
+        with self.lock:  # what arrived while joining, in order; then the callback answers
+            newest = self.telemetry.newest()
+            for seq in range(newest.msg.seq + 1 if newest else 0):
+                arrival = self.telemetry.get(seq)
+                if arrival is not None:
+                    self._handle_newer(arrival.msg)
+            self.ready = True
+        while not self.node.stop.wait(0.2):
+            pass
+        with self.lock:  # let a tick in flight finish before the session closes
+            pass
 
 
 def run(node: Node) -> int:
