@@ -3,15 +3,18 @@ collected into the same result as the in-process runner."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import socket
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import zenoh
 
 from upaa.common.config import ENV_PREFIX, Config, dump_toml
@@ -36,69 +39,156 @@ class UpError(RuntimeError):
     """The distributed run could not start or complete; the message says why."""
 
 
-@dataclass
-class RunCollector:
-    """Every state, truth, telemetry and limits message of the run, by seq (raw and decoded)."""
+class Lazy(Mapping):
+    """seq -> message, held as raw payloads and decoded strictly when first read (then cached).
 
-    cfg: Config
-    state: dict[int, RobotState] = field(default_factory=dict)
-    state_t: dict[int, float] = field(default_factory=dict)  # time.monotonic() at arrival
-    box: dict[int, Any] = field(default_factory=dict)
-    telemetry: dict[int, tuple[Telemetry, bytes]] = field(default_factory=dict)
-    limits: dict[int, Limits] = field(default_factory=dict)
+    The collector's subscribers only unpack a payload to find its seq; a payload that then fails the
+    strict decoder is dropped when read, as if it had never arrived (KeyError)."""
+
+    def __init__(self, decode: Callable[[bytes], Any]) -> None:
+        self._decode = decode
+        self._raw: dict[int, bytes] = {}
+        self._done: dict[int, Any] = {}
+
+    def put(self, seq: int, raw: bytes) -> None:
+        self._done.pop(seq, None)
+        self._raw[seq] = raw
+
+    def __getitem__(self, seq: int) -> Any:
+        try:
+            return self._done[seq]
+        except KeyError:
+            raw = self._raw[seq]
+        try:
+            value = self._done[seq] = self._decode(raw)
+        except codec.DecodeError:
+            self._raw.pop(seq, None)
+            raise KeyError(seq) from None
+        return value
+
+    def __contains__(self, seq: object) -> bool:
+        return seq in self._raw
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(list(self._raw))  # a snapshot: the subscriber thread keeps inserting
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+    def copy(self) -> dict[int, Any]:
+        """A snapshot as a plain dict, every entry decoded."""
+        out = {}
+        for seq in list(self._raw):
+            with contextlib.suppress(KeyError):
+                out[seq] = self[seq]
+        return out
+
+
+def _peek(raw: bytes, schema: str) -> dict[str, Any] | None:
+    """The unpacked map of a payload of this schema with a valid seq, or None (no strict decode)."""
+    try:
+        obj = msgpack.unpackb(raw, **codec._UNPACK) if len(raw) <= codec.MAX_PAYLOAD else None
+    except Exception:  # msgpack raises many types on garbage
+        return None
+    if type(obj) is not dict or obj.get("s") != schema or type(obj.get("seq")) is not int or obj["seq"] < 0:
+        return None
+    return obj
+
+
+class RunCollector:
+    """Every state, truth, telemetry and limits message of the run, by seq (raw, decoded when read).
+
+    state, box, telemetry and limits are read-only mappings (Lazy): state[k] a RobotState, box[k] the
+    box position, telemetry[k] (Telemetry, raw payload), limits[k] Limits; .copy() gives a plain dict.
+    Decoding waits until something reads them (progress, the veto, the result after the run)."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.state = Lazy(lambda raw: codec.decode(RobotState, raw))
+        self.state_t: dict[int, float] = {}  # time.monotonic() at arrival
+        self.box = Lazy(lambda raw: codec.decode(Truth, raw).box_pos)
+        self.telemetry = Lazy(lambda raw: (codec.decode(Telemetry, raw), raw))
+        self.limits = Lazy(lambda raw: codec.decode(Limits, raw))
+        self._ticks: dict[int, tuple[float, int]] = {}  # telemetry seq -> (tau_s, limits_seq), unchecked
+        self._order: list[int] = []  # telemetry seqs in arrival order
+        self._vetoed: set[int] = set()  # limits seqs that carry veto = true (before the strict decode)
+        self._scan: tuple[int, int | None, int] = (0, None, -1)  # end_tick: position, previous, veto seq
 
     def attach(self, session: zenoh.Session) -> list[Any]:
         k = Keys(self.cfg.robot.id)
 
-        def on(kind: type, store):
+        def on(schema: str, store: Callable[[int, bytes, dict[str, Any]], None]):
             def callback(sample: zenoh.Sample) -> None:
-                try:
-                    raw = sample.payload.to_bytes()
-                    store(codec.decode(kind, raw), raw)
-                except codec.DecodeError:
-                    pass
+                raw = sample.payload.to_bytes()
+                obj = _peek(raw, schema)
+                if obj is not None:
+                    store(obj["seq"], raw, obj)
 
             return callback
 
-        def put(store: dict, value):
-            return lambda m, raw: store.__setitem__(m.seq, value(m, raw))
+        def state(seq: int, raw: bytes, obj: dict[str, Any]) -> None:
+            self.state_t[seq] = time.monotonic()
+            self.state.put(seq, raw)
+
+        def telemetry(seq: int, raw: bytes, obj: dict[str, Any]) -> None:
+            tau, lseq = obj.get("tau_s"), obj.get("limits_seq")
+            if type(tau) is not float or type(lseq) is not int:
+                return
+            if seq not in self._ticks:
+                self._order.append(seq)
+            self._ticks[seq] = (tau, lseq)
+            self.telemetry.put(seq, raw)
+
+        def limits(seq: int, raw: bytes, obj: dict[str, Any]) -> None:
+            if obj.get("veto") is True:
+                self._vetoed.add(seq)
+            self.limits.put(seq, raw)
 
         return [
-            session.declare_subscriber(k.state, on(RobotState, put(self.state, self._stamp))),
-            session.declare_subscriber(k.truth, on(Truth, put(self.box, lambda m, r: m.box_pos))),
-            session.declare_subscriber(k.telemetry, on(Telemetry, put(self.telemetry, lambda m, r: (m, r)))),
-            session.declare_subscriber(k.limits, on(Limits, put(self.limits, lambda m, r: m))),
+            session.declare_subscriber(k.state, on("state", state)),
+            session.declare_subscriber(k.truth, on("truth", lambda seq, raw, obj: self.box.put(seq, raw))),
+            session.declare_subscriber(k.telemetry, on("telemetry", telemetry)),
+            session.declare_subscriber(k.limits, on("limits", limits)),
         ]
-
-    def _stamp(self, state: RobotState, raw: bytes) -> RobotState:
-        self.state_t[state.seq] = time.monotonic()
-        return state
 
     def progress_fields(self) -> dict[str, float]:
         axis = self.cfg.task.axis
-        k = max(self.box) if self.box else None
-        travel = float(self.box[k][axis] - self.box[min(self.box)][axis]) if k is not None else 0.0
+        seqs = list(self.box)
+        travel = float(self.box[max(seqs)][axis] - self.box[min(seqs)][axis]) if seqs else 0.0
         lim = self.limits[max(self.limits)] if self.limits else None
         return {"box_travel_m": travel, "p_plus_w": float(lim.p_plus_w[axis]) if lim else 0.0,
                 "tank_j": lim.tank_energy_j if lim else 0.0, "holds": lim.holds if lim else 0}  # fmt: skip
 
     def veto(self) -> Limits | None:
         """The first limits that carried a veto (its seq is the supervisor's own counter)."""
-        limits = self.limits.copy()  # a snapshot in one step (list(items()) may see callbacks insert)
-        vetoed = [k for k, lim in limits.items() if lim.veto]
-        return limits[min(vetoed)] if vetoed else None
+        for seq in sorted(self._vetoed.copy()):  # a snapshot in one step (callbacks keep adding)
+            with contextlib.suppress(KeyError):  # KeyError: it failed the strict decoder
+                lim = self.limits[seq]
+                if lim.veto:
+                    return lim
+        return None
 
     def end_tick(self, duration_s: float, n_max: int) -> int | None:
-        """The tick where the in-process runner would stop: x_d done, a veto, or the timeout."""
-        veto, previous = self.veto(), None
-        telemetry = self.telemetry.copy()  # a snapshot: the subscriber thread keeps inserting
-        for k in sorted(telemetry):
-            tel = telemetry[k][0]
-            if veto is not None and tel.limits_seq >= veto.seq:
+        """The tick where the in-process runner would stop: x_d done, a veto, or the timeout.
+
+        Incremental: each call looks only at the telemetry that arrived since the last one (from the
+        start again if a veto appeared or a telemetry arrived out of seq order)."""
+        veto = self.veto()
+        veto_seq = veto.seq if veto is not None else -1
+        pos, previous, scanned_veto = self._scan
+        order = self._order[:]  # a snapshot: the subscriber thread keeps appending
+        new = order[pos:]
+        if veto_seq != scanned_veto or (previous is not None and new and min(new) <= previous):
+            pos, previous, order = 0, None, sorted(set(order))
+            new = order
+        for k in new:
+            tau, limits_seq = self._ticks[k]
+            if veto is not None and limits_seq >= veto.seq:
                 return previous  # the last tick the veto had not reached, as in process
-            if tel.tau_s >= duration_s or k >= n_max - 1:
+            if tau >= duration_s or k >= n_max - 1:
                 return k
             previous = k
+        self._scan = (len(order), previous, veto_seq)
         return None
 
 
@@ -111,9 +201,12 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     for k in range(end + 1):
         if k not in rec.telemetry or k not in rec.state or k not in rec.box:
             continue  # realtime may skip a state; lockstep never does
-        tel, raw = rec.telemetry[k]
+        try:  # KeyError: a payload that failed the strict decoder
+            (tel, raw), state, box = rec.telemetry[k], rec.state[k], rec.box[k]
+        except KeyError:
+            continue
         lim = first if tel.limits_seq < 0 else rec.limits.get(tel.limits_seq, first)
-        series.record(tel, lim, rec.state[k], rec.box[k])
+        series.record(tel, lim, state, box)
         digests.append(hashlib.sha256(raw).hexdigest()[:16])
     data = series.data()
     summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
