@@ -13,8 +13,9 @@ import numpy as np
 
 log = logging.getLogger("upaa.realtime")
 
-# SCHED_FIFO priorities: the hot path (robot clock, controller) above the side processes.
-PRIORITY = {"robot": 30, "controller": 30, "supervisor": 20, "estimator": 10, "router": 30}
+# SCHED_FIFO priorities: the hot path (robot clock, controller) and the supervisor, whose heartbeat gates
+# every motion, above the estimator (a silent one has its fallback).
+PRIORITY = {"robot": 30, "controller": 30, "supervisor": 30, "estimator": 10, "router": 30}
 DEFAULT_PRIORITY = 10
 _PR_SET_TIMERSLACK = 29  # prctl(2)
 
