@@ -10,10 +10,12 @@ from typing import Any
 from upaa.services.bench.host import busy_loops, stop
 from upaa.services.bench.stats import row
 
-SOAK_SETS = (  # back and forth over the table: the arm reaches less than a metre
+SOAK_SETS = (  # back and forth over the table (the arm reaches less than a metre); a tank for 10 min
     'robot.env="mujoco"',
     "task.back_and_forth=true",
     "task.distance=0.4",
+    "tank.initial_j=300",
+    "tank.t_max_j=400",
 )
 SERVICES = ("router", "robot", "controller", "supervisor", "estimator")
 RSS_MB_PER_10_MIN = 2.0
@@ -46,8 +48,9 @@ def soak_phase(cfg, label: str, warm_s: float) -> dict[str, Any]:
 
         end = system.wait_for_end(progress)
         growth, rss_s = rss.rss_growth_mb(), rss.elapsed_s()
+        line.done()
+        print(f"soak {label}: the run ended at tick {end}; building its summary", file=sys.stderr, flush=True)
         result = system.result(end)
-    line.done()
     s = result.summary
     return {
         "label": label,

@@ -88,10 +88,14 @@ def config_dict(
             # Peers learn each other's (loopback) listen locators from the router, then
             # connect directly; the router only brokers discovery (the rmw_zenoh pattern).
             # Measured with 1.10.2: with gossip off, two peers on one router exchange nothing.
+            # Of two peers only the one with the greater Zenoh id connects: when both dialled each
+            # other at once, a pair sometimes ended with no link at all and never saw each other
+            # (docs/performance.md, "Start-up").
             "gossip": {
                 "enabled": True,
                 "multihop": False,
                 "autoconnect": {"router": [], "peer": ["router", "peer"]},
+                "autoconnect_strategy": {"peer": {"to_router": "always", "to_peer": "greater-zid"}},
             },
         },
     }

@@ -104,3 +104,27 @@ def test_an_estimator_stall_is_answered_by_its_fallback_not_by_a_hold(seconds):
     assert speed(state) > 0.01  # still pushing
     assert fallback or seconds < 1.0  # the supervisor held, then decayed p_plus itself
     assert after["estimator_fallback"] == 0.0  # and let go once the estimator answered again
+
+
+def test_status_json_gives_each_service_its_pid_lifecycle_holds_misses_cpu_and_rss():
+    import json
+    import subprocess
+    import sys
+
+    from tests.integration import procs
+
+    system = moving_system(*PUSH)
+    try:
+        done = subprocess.run([sys.executable, "-m", "upaa", "status", "--json", "--router", system.endpoint],
+                              cwd=procs.REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+        pids = {c.name: c.proc.pid for c in system.children}
+    finally:
+        system.close()
+    assert done.returncode == 0, done.stderr
+    rows = {r["service"]: r for r in json.loads(done.stdout)}
+    assert set(rows) == {"robot", "controller", "supervisor", "estimator"}
+    for name, r in rows.items():
+        assert r["alive"] and r["pid"] == pids[name], r
+        moving = ("RUNNING", "HOLD", "ARMED")  # the estimator never sees the limits: READY once joined
+        assert r["lifecycle"] in (("READY",) if name == "estimator" else moving) and r["holds"] >= 0
+        assert r["deadline_misses"] >= 0 and 0.0 < r["cpu_percent"] < 200.0 and 10.0 < r["rss_mb"] < 2000.0
