@@ -149,20 +149,6 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
     }
 
 
-def loop_run_retrying(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
-    """loop_run, once more if start-up failed with two peers never seeing each other (seen a few times
-    here with Zenoh 1.10.2 peers that start together; reported, not root-caused)."""
-    from upaa.services.runs.distributed import UpError
-
-    try:
-        return loop_run(cfg, lowlatency, profile_dir)
-    except UpError as exc:
-        if "peers not ready" not in str(exc):
-            raise
-        print(f"upaa bench: start-up failed, retrying once: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return loop_run(cfg, lowlatency, profile_dir)
-
-
 def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[dict]:
     m, c, name = run["robot"], run["controller"], tag(run["lowlatency"])
     rt_p99 = floor["round_trip"]["p99_us"]
@@ -228,13 +214,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rows, details = [], []
     for ll in settings(args):
         floor = transport_probe(ll, args.pings)  # the floor, in this same invocation
-        run = loop_run_retrying(cfg, ll)
+        run = loop_run(cfg, ll)
         rows += loop_rows(run, floor, min(60.0, args.loop_s))
         details.append({"floor": floor, "run": run, "load_after": load()})
     out = {"rows": rows, "details": {"runs": details, "env": args.loop_env, "loop_s": args.loop_s}}
     if args.profile:  # a separate, shorter run: sampling perturbs what it measures
         short = argparse.Namespace(**{**vars(args), "loop_s": 25.0})
-        prof = loop_run_retrying(loop_config(short), False, Path(args.out))
+        prof = loop_run(loop_config(short), False, Path(args.out))
         out["profile"] = {
             "note": "py-spy --nonblocking at 250 Hz for 20 s; self-time shares [%]; e2e perturbed",
             "e2e_p50_us": prof["robot"].get("e2e_p50_us"),

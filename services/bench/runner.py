@@ -11,15 +11,9 @@ from typing import Any
 
 from upaa.services.bench.stats import load, machine  # light: numpy is imported where it is used
 
-BENCH_NAMES = (
-    "transport",
-    "loop",
-    "lockstep",
-    "core",
-    "sim",
-    "host",
-    "soak",
-)  # modules of upaa.services.bench
+# modules of upaa.services.bench; LONG ones (20 minutes by default) run only when named
+BENCH_NAMES = ("transport", "loop", "lockstep", "core", "sim", "host", "soak")
+LONG = ("soak",)
 
 
 def _cell(v: Any) -> str:
@@ -47,7 +41,7 @@ def markdown(name: str, result: dict[str, Any]) -> str:
 
 
 def run_benchmarks(which: list[str], out: Path, args: argparse.Namespace) -> int:
-    which = list(which) or list(BENCH_NAMES)
+    which = list(which) or [n for n in BENCH_NAMES if n not in LONG]
     unknown = [w for w in which if w not in BENCH_NAMES]
     if unknown:
         raise SystemExit(f"upaa bench: unknown benchmark {unknown[0]!r}; choose from {list(BENCH_NAMES)}")

@@ -25,7 +25,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: Any) -> None:
     p = sub.add_parser("bench", help="benchmarks: JSON and a markdown table per sub-benchmark")
-    p.add_argument("which", nargs="*", default=[], help=f"any of {', '.join(BENCH_NAMES)} (default: all)")
+    names = ", ".join(BENCH_NAMES)
+    p.add_argument("which", nargs="*", default=[], help=f"any of {names} (default: all but soak)")
     p.add_argument("--out", default="out/bench", help="output folder")
     p.add_argument("--ticks", type=int, default=20000, help="controller ticks timed by `core`")
     p.add_argument("--pings", type=int, default=5000, help="pings per transport probe (at 500 Hz)")
