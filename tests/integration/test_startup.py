@@ -5,6 +5,7 @@ import time
 import pytest
 
 from tests.integration.realtime import POINTMASS, cfg
+from tests.integration.test_system import running as alive
 from upaa.services.runs.distributed import System
 
 pytestmark = pytest.mark.integration
@@ -26,11 +27,3 @@ def test_twenty_start_ups_in_a_row_each_reach_running():
         took.append(time.monotonic() - t0)
         assert all(not alive(p) for p in pids), f"start {i + 1} left a process behind"
     assert len(took) == STARTS
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] != "Z"
-    except FileNotFoundError:
-        return False
