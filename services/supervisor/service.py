@@ -67,7 +67,7 @@ class SupervisorShell:
         holding = limits.lifecycle == Lifecycle.HOLD
         if holding != self.was_holding:  # at most max_holds_per_min a minute: cheap enough to log
             log.info("%s at tick %d", f"HOLD ({limits.hold_reason})" if holding else "HOLD ended", k)
-        if holding or self.was_holding:  # the hold figures change only while one goes on, or ends
+        if holding or self.was_holding or limits.holds != m["holds"]:  # one goes on, ends, or latched at once
             m.update(self.core.holds.totals(self.core.now_s)._asdict())
         self.was_holding = holding
 
