@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from upaa.common import faults as fault_catalogue
+
 ENV_PREFIX = "UPAA__"  # UPAA__TASK__SPEED=0.2 sets task.speed
 AXES = 6  # Table I lists x, y, z, rx, ry, rz; the admittance runs on the first three
 
@@ -64,9 +66,9 @@ class ScenarioConfig:
     human_hold_s: float = num(0.0, 600.0, 4.0)
     human_release_s: float = num(0.0, 60.0, 1.0)
     ft_noise_n: float = num(0.0, 10.0, 0.0)  # std of sensor noise [N]
-    ft_bias_n: float = num(-20.0, 20.0, 0.0)  # constant sensor bias on every force axis [N]
     seed: int = num(0, 2**31 - 1, 0)
-    ft_pull_s: float = num(0.0, 3600.0, 0.0)  # fault injection: the CAN F/T goes silent then; 0 = never
+    # injected faults, NAME@START[+DURATION] each (common/faults.py, docs/faults.md); --fault appends
+    faults: tuple = field(default=(), metadata={"faults": True})
 
 
 @dataclass(frozen=True)
@@ -181,6 +183,8 @@ class Config:
             )
         if any(lo > hi for lo, hi in zip(c.kp0, c.kp_max, strict=True)):
             raise ConfigError("controller.kp0 must not exceed controller.kp_max on any axis")
+        if self.ft.source != "can" and fault_catalogue.schedule(self.scenario.faults, "ft.silent"):
+            raise ConfigError('scenario.faults: ft.silent needs the CAN F/T sensor (ft.source = "can")')
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -236,6 +240,8 @@ def _set_dotted(tree: dict[str, Any], key: str, value: Any) -> None:
 
 def _check_field(key: str, f: dataclasses.Field, value: Any) -> Any:
     meta, default = f.metadata, f.default
+    if "faults" in meta:
+        return _check_faults(key, value)
     if "choices" in meta:
         if value not in meta["choices"]:
             raise ConfigError(f"{key} must be one of {list(meta['choices'])}, got {value!r}")
@@ -258,6 +264,27 @@ def _check_field(key: str, f: dataclasses.Field, value: Any) -> Any:
         return tuple(_check_number(f"{key}[{i}]", v, lo, hi, float) for i, v in enumerate(value))
     lo, hi = meta["range"]
     return _check_number(key, value, lo, hi, type(default))
+
+
+def _check_faults(key: str, value: Any) -> tuple[str, ...]:
+    """A list of fault specs, each NAME@START or NAME@START+DURATION (common/faults.py)."""
+    if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{key} must be a list of strings NAME@START[+DURATION], got {value!r}")
+    for spec in value:
+        try:
+            fault_catalogue.parse(spec)
+        except ValueError as exc:
+            raise ConfigError(f"{key}: {exc}") from None
+    return tuple(value)
+
+
+def with_faults(cfg: Config, specs: Sequence[str]) -> Config:
+    """cfg with specs appended to scenario.faults (what --fault does), checked as every key is."""
+    if not specs:
+        return cfg
+    tree = cfg.to_dict()
+    tree["scenario"]["faults"] = [*cfg.scenario.faults, *specs]
+    return from_tree(tree)
 
 
 def _check_number(key: str, value: Any, lo: float, hi: float, kind: type) -> float | int:

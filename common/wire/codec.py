@@ -52,7 +52,8 @@ class DecodeError(ValueError):
 T = TypeVar("T")
 
 # Field kinds. Scalars: seq/count (int >= 0), i32, u32, f (finite), f01 ([0, 1]), fpos (>= 0),
-# bool, str, life. Arrays: (dim, range) with dim "n", "m" or a fixed int, range "", "01" or "pos".
+# bool, str, life. Arrays: (dim, range) with dim "n", "m" or a fixed int, range "", "01", "pos" or
+# "nan" (finite or not: a measurement whose non-finite value the supervisor must see to veto on it).
 _FIXED6 = (6, "")
 
 
@@ -88,7 +89,7 @@ _SPECS: dict[type, _Spec] = {
                 "actual_qd": ("n", ""),
                 "actual_TCP_pose": _FIXED6,
                 "actual_TCP_speed": _FIXED6,
-                "actual_TCP_force": _FIXED6,
+                "actual_TCP_force": (6, "nan"),  # a failed sensor: the supervisor vetoes nonfinite_state
                 "robot_mode": "i32",
                 "safety_mode": "i32",
                 "safety_status_bits": "u32",
@@ -291,6 +292,9 @@ def _build(spec: _Spec, obj: dict[str, Any], dims: dict[str, int | None]) -> Any
     for (name, _, rng), length in zip(spec.arrays, lengths, strict=True):
         arr = flat[start : start + length]
         start += length
+        if rng == "nan":
+            values[name] = arr
+            continue
         if not finite and not np.isfinite(arr).all():
             raise DecodeError(f"{name}: not finite")
         if rng and not ((arr >= 0.0) & (arr <= 1.0) if rng == "01" else arr >= 0.0).all():

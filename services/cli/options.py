@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from upaa.common.config import Config, load_config
+from upaa.common import faults
+from upaa.common.config import Config, load_config, with_faults
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 ENVS = ("mujoco", "pointmass")  # robot.env values a run can simulate
@@ -20,8 +21,24 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def config_from(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
-    """The defaults, --config, the environment, --controller, then extra and --set, in that order."""
-    return load_config(args.config, [*extra, *args.sets], controller=getattr(args, "controller", None))
+    """The defaults, --config, the environment, --controller, then extra and --set, in that order;
+    --fault appends to scenario.faults."""
+    cfg = load_config(args.config, [*extra, *args.sets], controller=getattr(args, "controller", None))
+    return with_faults(cfg, getattr(args, "faults", ()))
+
+
+def add_fault_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="NAME@START[+DURATION]",
+                   help="inject a fault at START s of tick time, until START+DURATION (repeatable); "
+                        "--fault list prints them (docs/faults.md)")  # fmt: skip
+
+
+def listed_faults(args: argparse.Namespace) -> bool:
+    """--fault list: print the catalogue; True when it was asked for (the command then exits 0)."""
+    if "list" not in args.faults:
+        return False
+    print(faults.table())
+    return True
 
 
 def scenario_sets(args: argparse.Namespace) -> list[str]:

@@ -16,7 +16,9 @@ from upaa.services.cli.options import (
     ENVS,
     SCENARIOS,
     add_config_args,
+    add_fault_args,
     config_from,
+    listed_faults,
     scenario_sets,
 )
 
@@ -29,6 +31,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from upaa.services.runs.series import save_npz
     from upaa.services.runs.summary import write_summary
 
+    if listed_faults(args):
+        return 0
     cfg = config_from(args, scenario_sets(args))
     progress = ProgressLine(f"sim {cfg.controller.kind}/{cfg.scenario.name}") if not args.quiet else None
     looker = Looker(cfg, args.view, args.frames) if args.view or args.frames else None  # before MuJoCo loads
@@ -54,6 +58,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from upaa.services.runs.progress import ProgressLine
     from upaa.services.runs.summary import write_summary
 
+    if listed_faults(args):
+        return 0
     cfg = config_from(args, scenario_sets(args))
     progress = ProgressLine(f"up {cfg.controller.kind}/{cfg.scenario.name} ({args.mode})")
     try:
@@ -114,6 +120,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--view", action="store_true", help="watch in MuJoCo's passive viewer (needs a display)")
     p.add_argument("--frames", metavar="DIR", help="render PNG frames offscreen every 50 ms of sim time")
     add_config_args(p)
+    add_fault_args(p)
     p.set_defaults(handler=cmd_sim)
 
     p = sub.add_parser("run", help="run one process of the system")
@@ -140,4 +147,5 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--secure", action="store_true",
                    help="usrpwd + access control on the router; every service a client of it")  # fmt: skip
     add_config_args(p)
+    add_fault_args(p)
     p.set_defaults(handler=cmd_up)

@@ -7,6 +7,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import adaptation, admittance, tank, valve, wrench
 from upaa.common.law.ft_filter import FtFilter
@@ -59,6 +60,11 @@ class ControllerCore:
         self.started = False
         self.drawn_j = 0.0
         self.stored_j = 0.0
+        specs = cfg.scenario.faults
+        self.fault_exceed = faults.schedule(specs, "controller.exceed_valve")
+        self.fault_underreport = faults.schedule(specs, "controller.underreport_energy")
+        self.fault_stale = faults.schedule(specs, "controller.stale_limits")
+        self.fault_alpha = faults.schedule(specs, "controller.ignore_alpha")
 
     @classmethod
     def for_robot(cls, cfg: Config) -> ControllerCore:
@@ -107,6 +113,7 @@ class ControllerCore:
 
     def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
+        t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
         w_ext = self.ft.update(w_meas).copy()
         ref = reference_at(self.cfg.task, self.origin, self.tau)
         x, xdot = self.adm
@@ -119,16 +126,20 @@ class ControllerCore:
         p = valve.requested_power(xdot, w_bar)  # (13)
         gamma = valve.valve_gain(p, limits.p_plus_w)  # (19)
         room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
-        gamma_star = valve.applied_gain(gamma, p, limits.alpha, room_j, dt)
+        alpha = 1.0 if faults.active(self.fault_alpha, t_s) else limits.alpha
+        gamma_star = valve.applied_gain(gamma, p, alpha, room_j, dt)
+        if faults.active(self.fault_exceed, t_s):
+            gamma_star = np.ones(M_AXES)
         w_c_star = wrench.saturated_wrench(gamma_star, w_bar, kd, xdot)  # (21)
         d = wrench.dissipated_power(xdot, kd)
         flows = tank.tick_flows(xdot, w_bar, gamma_star, d, limits.phi, c.eta, dt)  # (20)
-        self.drawn_j += flows.drawn_j
+        self.drawn_j += 0.5 * flows.drawn_j if faults.active(self.fault_underreport, t_s) else flows.drawn_j
         self.stored_j += flows.offered_j
         if float(np.sqrt(x_err @ x_err)) <= c.max_x_err_m:
             self.tau += dt  # x_d pauses while the tool lags too far behind
+        limits_seq = limits.seq + faults.NEVER_SENT if faults.active(self.fault_stale, t_s) else limits.seq
         tel = Telemetry(
-            seq=state.seq, limits_seq=limits.seq, running=True,
+            seq=state.seq, limits_seq=limits_seq, running=True,
             x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
             w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
             alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law.power_bound import PowerBoundGains, p_plus_step
 from upaa.common.tick import M_AXES, axes
@@ -23,8 +24,17 @@ class EstimatorCore:
         self.gains = power_bound_gains(cfg)
         self.dt = cfg.robot.dt_s
         self.p_plus = np.full(M_AXES, cfg.controller.p_plus_initial)
+        self.fault_silent = faults.schedule(cfg.scenario.faults, "estimator.silent")
+        self.fault_range = faults.schedule(cfg.scenario.faults, "estimator.out_of_range")
+        self.out_of_range = np.full(M_AXES, faults.OUT_OF_RANGE_FACTOR * cfg.controller.p_max)
 
-    def step(self, tel: Telemetry) -> PPlus:
+    def step(self, tel: Telemetry) -> PPlus | None:
+        """p_plus(k); None when it publishes nothing (estimator.silent)."""
         if self.enabled and tel.running:  # adaptation stands still unless running (docs/paper.md)
             self.p_plus = p_plus_step(self.p_plus, tel.gamma, tel.eps, tel.p, self.gains, self.dt)
-        return PPlus(seq=tel.seq, p_plus_w=self.p_plus)
+        t_s = tel.seq * self.dt  # tick time, the clock of the faults (docs/faults.md)
+        if faults.active(self.fault_silent, t_s):
+            return None
+        return PPlus(
+            seq=tel.seq, p_plus_w=self.out_of_range if faults.active(self.fault_range, t_s) else self.p_plus
+        )

@@ -30,7 +30,8 @@ class EstimatorShell:
     def handle(self, tel: Telemetry) -> None:
         out = self.core.step(tel)
         self.node.ticks += 1
-        self.replies.send(tel.seq, PPlus(out.seq, out.p_plus_w.copy()))
+        if out is not None:  # None: silent (estimator.silent)
+            self.replies.send(tel.seq, PPlus(out.seq, out.p_plus_w.copy()))
 
     def on_telemetry(self, arrival: Arrival) -> None:
         """Realtime: each new telemetry(k) at once, in seq order (an older or repeated one is skipped)."""

@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.wire.messages import RobotState, SpeedJ
 from upaa.services.robot.contract import SpeedjContract, SpeedjCounters, StopLatch, robot_state
@@ -32,6 +33,16 @@ class RtdeCore:
         # state.timestamp, RTDE's time since the controller started [s]: the simulated time t,
         # unless a realtime shell sets a clock (then the measured time at each tick)
         self.clock: Callable[[], float] | None = None
+        specs = cfg.scenario.faults
+        self.fault_nan, self.fault_bias = (
+            faults.schedule(specs, "robot.nonfinite_state"),
+            faults.schedule(specs, "ft.bias"),
+        )
+        self.fault_stop = faults.schedule(specs, "robot.protective_stop")
+        self.fault_overspeed, self.fault_leak = (
+            faults.schedule(specs, "robot.overspeed"),
+            faults.schedule(specs, "robot.power_leak"),
+        )
         self.reset()
 
     @property
@@ -46,6 +57,7 @@ class RtdeCore:
         self.accel = self.cfg.robot.protective_stop_decel
         self.contract.forget()
         self.latch = StopLatch(self.cfg.robot)
+        self.leak_qd: np.ndarray | None = None  # robot.power_leak: the joint velocities the stuck servo keeps
         self.reading = self.plant.reset()
         return self.state()
 
@@ -57,10 +69,21 @@ class RtdeCore:
         if self.protective:
             self.counters.ignored += 1
             return False
-        self.qd_target = np.asarray(cmd.qd, dtype=float).copy()
+        self.qd_target = self._injected(np.asarray(cmd.qd, dtype=float).copy())
         self.accel = self.contract.accel(cmd)
         self.contract.accepted(cmd, self.seq)
         return True
+
+    def _injected(self, qd: np.ndarray) -> np.ndarray:
+        """The command as a faulty servo executes it (robot.overspeed, robot.power_leak; docs/faults.md)."""
+        if faults.active(self.fault_overspeed, self.t):
+            qd[0] = faults.OVERSPEED  # joint 0 runs away: the IK's correction cannot reach it
+        if faults.active(self.fault_leak, self.t):
+            if self.leak_qd is None:  # stuck at the motion it had, at LEAK_SPEED_M_S
+                speed = float(np.linalg.norm(self.reading.tcp_speed[:3]))
+                self.leak_qd = self.reading.qd * (faults.LEAK_SPEED_M_S / speed) if speed > 1e-3 else None
+            qd = qd if self.leak_qd is None else self.leak_qd.copy()
+        return qd
 
     def speed_stop(self, a: float | None = None) -> None:
         if self.protective:
@@ -91,7 +114,7 @@ class RtdeCore:
         enabled: the supervisor's heartbeat is fresh and the system is RUNNING. Otherwise the
         robot holds position and ignores speedj. veto: a latched veto, obeyed at once.
         """
-        if veto:
+        if veto or faults.active(self.fault_stop, self.t):
             self.protective_stop()
         if cmd is not None:
             if enabled:
@@ -124,6 +147,9 @@ class RtdeCore:
     def state(self) -> RobotState:
         r = self.reading
         t = self.t if self.clock is None else self.clock()
-        return robot_state(
-            t, self.seq, r.q, r.qd, r.tcp_pose, r.tcp_speed, r.tcp_force, latched=self.protective
-        )
+        force = r.tcp_force
+        if faults.active(self.fault_bias, self.t):
+            force = force + np.r_[np.full(3, faults.FT_BIAS_N), np.zeros(3)]
+        if faults.active(self.fault_nan, self.t):
+            force = np.full(6, np.nan)
+        return robot_state(t, self.seq, r.q, r.qd, r.tcp_pose, r.tcp_speed, force, latched=self.protective)

@@ -12,6 +12,9 @@ import logging
 import sys
 import time
 
+import numpy as np
+
+from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Stop, Truth, Veto
@@ -48,6 +51,7 @@ class RobotShell:
         self.latency = LatencyLog()
         self.published_t: dict[int, float] = {}
         self.ft_device = self._ft_device()
+        self.ft_silent = faults.schedule(self.cfg.scenario.faults, "ft.silent")
         self.rtde_server = self._rtde_server()
 
     def _rtde_server(self):
@@ -82,9 +86,12 @@ class RobotShell:
 
     def publish(self, state: RobotState) -> None:
         if self.ft_device is not None:
-            self.ft_device.set_wrench(state.actual_TCP_force)  # before state(k): SYNC(k) gets w(k)
-            pull_s = self.cfg.scenario.ft_pull_s
-            self.ft_device.sensor.answering = not (pull_s > 0.0 and state.timestamp >= pull_s)
+            if np.isfinite(state.actual_TCP_force).all():  # a NaN cannot travel in int16: keep the last
+                self.ft_device.set_wrench(state.actual_TCP_force)  # before state(k): SYNC(k) gets w(k)
+            # ft.silent: the sensor stops answering SYNC, by tick time (seq x dt) in every mode
+            self.ft_device.sensor.answering = not faults.active(
+                self.ft_silent, state.seq * self.cfg.robot.dt_s
+            )
         self.published_t[state.seq] = time.monotonic()
         self.put_state(state)
         if self.put_truth is not None:

@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from upaa.common.config import Config
+from upaa.common import faults
+from upaa.common.config import Config, ConfigError
 from upaa.common.law.reference import nominal_duration_s
 from upaa.common.tick import initial_limits
 from upaa.common.wire.codec import encode
@@ -62,12 +63,20 @@ def run_inprocess(
     progress: Progress | None = None,
     on_tick: Callable[[int], None] | None = None,
     record_digests: bool = False,
+    resets: frozenset[int] = frozenset(),
+    after_veto_s: float = 0.0,
 ) -> RunResult:
     """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
     supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
-    [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2))."""
+    [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2)).
+
+    resets: the ticks at which an operator's reset reaches the supervisor (`upaa reset`). The run ends
+    at the first veto, or after_veto_s later (to see the stop, and a reset refused or granted)."""
+    if faults.schedule(cfg.scenario.faults, "ft.silent"):
+        raise ConfigError("ft.silent needs the CAN F/T sensor, which only `upaa up` runs")
     cores = make_cores(cfg)
-    n_max = max_ticks(cfg)
+    after_ticks = round(after_veto_s / cfg.robot.dt_s)
+    n_max = max_ticks(cfg) + after_ticks
     series = Series(n_max)
     state = cores.robot.reset()
     limits_prev = initial_limits(cfg)
@@ -79,11 +88,14 @@ def run_inprocess(
     for k in range(n_max):
         out = cores.controller.step(state, limits_prev)
         p_plus = cores.estimator.step(out.telemetry)
-        limits = cores.supervisor.step(k, SupervisorInputs(out.telemetry, state, p_plus_prev))
+        inputs = SupervisorInputs(out.telemetry, state, p_plus_prev, reset=k in resets)
+        limits = cores.supervisor.step(k, inputs)
         series.record(out.telemetry, limits_prev, state, cores.robot.reading.box_pos)
         if digests is not None:
             digests.append(hashlib.sha256(encode(out.telemetry)).hexdigest()[:16])
         enabled = limits.lifecycle == Lifecycle.RUNNING
+        if not limits.veto and cores.robot.protective:  # after a reset, as the robot shell's gate does
+            cores.robot.unlock_protective_stop()  # refused for 5 s after the stop, as on a UR
         state = cores.robot.tick(pending, enabled, limits.veto)
         if on_tick is not None:
             on_tick(k)  # e.g. the viewer and frame writer (services/robot/sim/viewer.py)
@@ -93,13 +105,14 @@ def run_inprocess(
             progress(
                 k, n_max, {"tau_s": cores.controller.tau, "p_plus_w": p_axis, "tank_j": limits.tank_energy_j}
             )
-        if cores.controller.tau >= duration_s or limits.veto:
+        vetoes = cores.supervisor.vetoes
+        if cores.controller.tau >= duration_s or (vetoes and k >= vetoes[0][0] + after_ticks):
             break
     data = series.data()
     summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
-    summary["vetoed"] = summary["vetoed"] or cores.supervisor.vetoed  # the veto tick ends the run
-    summary["veto_reason"] = cores.supervisor.veto_reason
-    summary["veto_tick"] = cores.supervisor.veto_tick
+    first_veto = cores.supervisor.vetoes[0] if cores.supervisor.vetoes else (-1, "")
+    summary["vetoed"] = summary["vetoed"] or first_veto[0] >= 0  # the veto tick ends the run
+    summary["veto_tick"], summary["veto_reason"] = first_veto
     summary.update(cores.supervisor.holds.totals(cores.supervisor.now_s)._asdict())
     return RunResult(summary, data, tuple(digests or ()))
 

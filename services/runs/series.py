@@ -20,7 +20,7 @@ class Series:
         self.n = 0
         self.cols: dict[str, np.ndarray] = {name: np.zeros((n_max, m)) for name in VECTORS}
         self.cols.update({name: np.zeros(n_max) for name in SCALARS})
-        for name in ("p_plus", "tcp", "box", "force"):
+        for name in ("p_plus", "tcp", "tcp_speed", "box", "force"):
             self.cols[name] = np.zeros((n_max, 3))
 
     def record(self, tel: Telemetry, limits: Limits, state: RobotState, box_pos: np.ndarray) -> None:
@@ -39,6 +39,7 @@ class Series:
         c["vetoed"][k] = limits.veto
         c["p_plus"][k] = limits.p_plus_w
         c["tcp"][k] = state.actual_TCP_pose[:3]
+        c["tcp_speed"][k] = state.actual_TCP_speed[:3]
         c["force"][k] = state.actual_TCP_force[:3]
         c["box"][k] = box_pos
         self.n += 1

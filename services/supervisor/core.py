@@ -51,6 +51,9 @@ class SupervisorCore:
         self._last_tel_seq = -1
         self._consecutive = False  # this telemetry directly follows the previous one
         self._drawn_delta_j = 0.0  # energy the last telemetry says it drew
+        self._energy_gap_j = 0.0  # expected minus reported drawn energy, summed over consecutive telemetry
+        self._ft_silent = False  # the newest telemetry reports the F/T source silent
+        self.reset_refused = ""  # the check that refused the last reset, "" when it was granted
         self._floor_breach = False
         self._estimator_silent_s = 0.0
         self._p_plus_hold = self.p_plus.copy()
@@ -78,11 +81,14 @@ class SupervisorCore:
             self._integrate(inp.telemetry)
         self._approve_p_plus(inp)
         reason = self._check(inp) or self._grade_staleness(k, inp)
+        blocker = (reason or self._still_failing(inp)) if self.vetoed else ""
         if reason and not self.vetoed:
             self._latch(k, reason)
-        elif inp.reset and self.vetoed and not reason:
-            self.veto_reason = ""
-            self._arm(self.cfg.ft.tare_ticks)
+        elif inp.reset and self.vetoed:
+            self.reset_refused = blocker
+            if not blocker:
+                self.veto_reason, self._energy_gap_j = "", 0.0
+                self._arm(self.cfg.ft.tare_ticks)
         self._advance_lifecycle(inp)
         limits = Limits(
             seq=k,
@@ -130,6 +136,14 @@ class SupervisorCore:
         if self._ft_stale_since_s is not None:  # the controller saw the F/T source silent for timeout_ms
             return "ft", 1e3 * (self.now_s - self._ft_stale_since_s) + self.cfg.ft.timeout_ms
         return "", 0.0
+
+    def _still_failing(self, inp: SupervisorInputs) -> str:
+        """While vetoed: a check that still fails on a robot at rest refuses a reset. The state checks,
+        but for the protective stop the veto itself latched, and a silent F/T source."""
+        if inp.telemetry is not None:
+            self._ft_silent = inp.telemetry.ft_stale
+        reason = self._check_state(inp.state, vetoed=True) if inp.state is not None else ""
+        return reason or ("stale_ft" if self._ft_silent else "")
 
     def _latch(self, k: int, reason: str) -> None:
         self.veto_reason, self.veto_tick = reason, k
@@ -203,16 +217,20 @@ class SupervisorCore:
         if np.any(applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)):
             return "valve"
         expected_j = self.dt * float(np.sum(applied, where=applied > 0.0))
-        if self._consecutive and abs(expected_j - self._drawn_delta_j) > s.energy_tolerance_j:
+        # summed while the telemetry is consecutive, so that a small steady under-report adds up
+        self._energy_gap_j = (
+            self._energy_gap_j + expected_j - self._drawn_delta_j if self._consecutive else 0.0
+        )
+        if abs(self._energy_gap_j) > s.energy_tolerance_j:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         return ""
 
-    def _check_state(self, st: RobotState) -> str:
+    def _check_state(self, st: RobotState, vetoed: bool = False) -> str:
         s = self.cfg.supervisor
         force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
         if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
             return "nonfinite_state"
-        if st.safety_mode != SAFETY_MODE_NORMAL:
+        if st.safety_mode != SAFETY_MODE_NORMAL and not vetoed:  # vetoed: the veto's own stop
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
         self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
         if self.measured_power_w > float(np.sum(self.p_plus)) + s.power_margin_w:

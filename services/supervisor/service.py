@@ -8,11 +8,12 @@ import time
 
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Kill, Lifecycle, PPlus, Reset, RobotState, Telemetry, Veto
-from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.node import Arrival, DeadlockError, Mailbox, Node, Replies, run_service, serve
 from upaa.services.shell.realtime import Deadline, GcPacer
 from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
 
 log = logging.getLogger("upaa.supervisor")
+ESTIMATOR_WAIT_S = 2.0  # lockstep: p_plus(k-1) this late (wall clock) means the estimator went silent
 
 
 def age(arrival: Arrival | None, now: float) -> float:
@@ -40,6 +41,7 @@ class SupervisorShell:
         self.seq = 0
         self.fallback_since_s = 0.0
         self.was_holding = False
+        self.estimator_lost = False  # lockstep: the estimator fell silent, so its p_plus is not awaited
         node.metrics.update(self.core.holds.totals(0.0)._asdict())
 
     def operator(self) -> tuple[bool, bool]:
@@ -53,6 +55,9 @@ class SupervisorShell:
         limits = self.core.step(k, inputs)
         self.limits.send(k, limits)
         self.node.lifecycle, self.node.ticks = limits.lifecycle, k + 1
+        if inputs.reset and limits.veto:
+            self.node.last_error = f"reset refused at tick {k}: {self.core.reset_refused} still fails"
+            log.warning("%s", self.node.last_error)
         if limits.veto and not was:
             why = f" ({self.core.holds.why_latched})" if limits.veto_reason.startswith("stale_") else ""
             self.node.last_error = f"veto {limits.veto_reason} at tick {k}{why}"
@@ -75,9 +80,26 @@ class SupervisorShell:
         """Tick k: telemetry(k), state(k) and p_plus(k-1), exactly the in-process inputs."""
         k, stop = tel.seq, self.node.stop
         state = self.states.wait_seq(k, stop).msg
-        p_plus = None if k == 0 else self.p_plus.wait_seq(k - 1, stop).msg
+        p_plus = None if k == 0 else self.lockstep_p_plus(k - 1)
         kill, reset = self.operator()
         self.publish(k, SupervisorInputs(tel, state, p_plus, kill, reset))
+
+    def lockstep_p_plus(self, seq: int) -> PPlus | None:
+        """p_plus(seq), awaited until ESTIMATOR_WAIT_S; then the estimator counts as silent (the core holds,
+        then decays p_plus) and is not awaited again until it publishes. A silent estimator stays
+        deterministic; when it speaks again, the tick it is heard at depends on timing."""
+        if self.estimator_lost:
+            arrival = self.p_plus.get(seq)
+            self.estimator_lost = arrival is None
+            return None if arrival is None else arrival.msg
+        try:
+            return self.p_plus.wait_seq(seq, self.node.stop, ESTIMATOR_WAIT_S).msg
+        except DeadlockError:
+            if self.node.stop.is_set():
+                raise
+            log.warning("estimator silent at tick %d: p_plus held, then decayed", seq + 1)
+            self.estimator_lost = True
+            return None
 
     def run_realtime(self) -> None:
         """Every 2 ms: integrate what arrived, grade freshness by wall clock, publish the heartbeat.

@@ -20,7 +20,7 @@ def test_can_gives_the_same_push_as_rtde():
 
 
 def test_pulling_the_sensor_makes_the_supervisor_veto():
-    sets = [*BASE, 'ft.source="can"', "scenario.ft_pull_s=1.0"]
+    sets = [*BASE, 'ft.source="can"', 'scenario.faults=["ft.silent@1"]']
     s = run_distributed(load_config(overrides=sets), "lockstep").summary
     assert s["vetoed"] and s["veto_reason"] == "stale_ft", s
     assert s["sim_time_s"] < 1.5  # stopped soon after the pull, not at the end of the push

@@ -13,7 +13,7 @@ MASS, MU = 2.0, 0.3
 
 def test_the_measured_force_over_the_last_5_s_of_the_push_is_mu_m_g():
     sets = ['robot.env="mujoco"', 'scenario.name="pushing"', f"scenario.box_mass={MASS}",
-            f"scenario.box_friction={MU}", "scenario.ft_noise_n=0.0", "scenario.ft_bias_n=0.0"]  # fmt: skip
+            f"scenario.box_friction={MU}", "scenario.ft_noise_n=0.0"]  # fmt: skip
     res = run_inprocess(load_config(overrides=sets, controller="upaa"))
     d = res.series
     t, running = d["t"], d["running"] > 0

@@ -269,7 +269,12 @@ def test_wrong_types(cls):
 def test_non_finite_rejected(cls, bad):
     d = raw(cls)
     for name, value in d.items():
-        if isinstance(value, bytes):
+        if (cls, name) == (RobotState, "actual_TCP_force"):  # passes, so the supervisor can veto on it
+            a = np.frombuffer(value, dtype="<f8").copy()
+            a[-1] = bad
+            decoded = M.decode(cls, pack({**d, name: a.tobytes()}))
+            assert not np.isfinite(decoded.actual_TCP_force[-1])
+        elif isinstance(value, bytes):
             a = np.frombuffer(value, dtype="<f8").copy()
             a[-1] = bad
             with pytest.raises(M.DecodeError, match=f"{name}: (not finite|value out of range)"):

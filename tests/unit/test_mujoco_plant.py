@@ -139,8 +139,8 @@ def test_human_profile():
     assert human_force(2.0, make_cfg(name="pushing").scenario) == 0.0
 
 
-def test_sensor_noise_and_bias_are_seeded():
-    cfg = make_cfg(initial_gap_m=0.1, ft_noise_n=1.0, ft_bias_n=2.0, seed=7)
+def test_sensor_noise_is_seeded():
+    cfg = make_cfg(initial_gap_m=0.1, ft_noise_n=1.0, seed=7)
     a, b = MujocoUr10ePlant(cfg), MujocoUr10ePlant(cfg)
     ra, rb = a.reset(), b.reset()
     fa, fb = [ra.tcp_force], [rb.tcp_force]
@@ -149,7 +149,7 @@ def test_sensor_noise_and_bias_are_seeded():
         fb.append(b.step(np.zeros(6), DT, k * DT).tcp_force)
     fa, fb = np.array(fa), np.array(fb)
     assert np.array_equal(fa, fb)
-    assert np.allclose(fa[:, :3].mean(0), 2.0, atol=0.2)
+    assert np.allclose(fa[:, :3].mean(0), 0.0, atol=0.2)  # 501 samples of std 1: 5 sigma of the mean
     assert np.allclose(fa[:, :3].std(0), 1.0, atol=0.1)
     assert np.abs(fa[:, 3:]).max() < 1e-6  # torques carry neither
     a.reset()

@@ -148,8 +148,6 @@ class MujocoUr10ePlant:
         mujoco.mju_quat2Vel(self._rotvec, self._quat, 1.0)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._vel, 0)
         wrench = self.tool_wrench()
-        if sc.ft_bias_n:
-            wrench[:3] += sc.ft_bias_n
         if sc.ft_noise_n > 0.0:
             wrench[:3] += self.rng.normal(0.0, sc.ft_noise_n, 3)
         pose = np.concatenate((self._tcp_xpos, self._rotvec))

@@ -60,7 +60,7 @@ class PointmassPlant:
         s = self.cfg.scenario
         force = np.zeros(6)
         force[self.axis] = -self.contact_n  # the box pushes back on the tool
-        force[:3] += s.ft_bias_n + s.ft_noise_n * self.rng.standard_normal(3)
+        force[:3] += s.ft_noise_n * self.rng.standard_normal(3)
         pose = np.concatenate([self.q, np.zeros(3)])
         speed = np.concatenate([self.qd, np.zeros(3)])
         box = HOME.copy()
