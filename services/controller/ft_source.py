@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import can
@@ -180,6 +180,23 @@ class CanFtSource:
                 port.close()
         if sock is not None:
             sock.close()
+
+
+class HeldWrench:
+    """The state as the controller reads it: the source's newest valid wrench (the last one while a
+    sample is missing or non-finite), and whether the source is stale."""
+
+    def __init__(self, source: FtSource) -> None:
+        self.source = source
+        self.wrench: np.ndarray | None = None
+
+    def measured(self, state: RobotState, now_s: float) -> tuple[RobotState, bool]:
+        self.source.request(state)
+        wrench = self.source.read(now_s)
+        if wrench is not None:
+            self.wrench = wrench
+        stale = self.source.stale(now_s) or self.wrench is None
+        return (state if stale else replace(state, actual_TCP_force=self.wrench)), stale
 
 
 def make_ft_source(ft: FtConfig, channel: str | None = None, **bus_kwargs: Any) -> FtSource:

@@ -6,12 +6,10 @@ import threading
 import time
 from dataclasses import replace
 
-import numpy as np
-
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore, ControllerOutput
-from upaa.services.controller.ft_source import FtSource, make_ft_source
+from upaa.services.controller.ft_source import HeldWrench, make_ft_source
 from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
 from upaa.services.shell.realtime import GcPacer, Samples
 
@@ -41,8 +39,7 @@ class ControllerShell:
             Samples(),
             Samples(),
         )  # arrival -> step starts; step starts -> speedj sent [s]
-        self.ft: FtSource | None = None  # opened once the robot (which serves the CAN adapter) is READY
-        self.wrench: np.ndarray | None = None  # the F/T source's newest wrench
+        self.ft: HeldWrench | None = None  # opened once the robot (which serves the CAN adapter) is READY
         self.pacer: GcPacer | None = None
         self.ready, self.busy = threading.Event(), threading.Lock()
         self.failed: list[BaseException] = []
@@ -61,13 +58,7 @@ class ControllerShell:
 
     def measured(self, state: RobotState) -> tuple[RobotState, bool]:
         """The state with the configured F/T source's wrench, and whether that source is stale."""
-        self.ft.request(state)
-        now = state.timestamp if self.node.mode == "lockstep" else time.monotonic()
-        wrench = self.ft.read(now)
-        if wrench is not None:
-            self.wrench = wrench
-        stale = self.ft.stale(now) or self.wrench is None
-        return (state if stale else replace(state, actual_TCP_force=self.wrench)), stale
+        return self.ft.measured(state, state.timestamp if self.node.mode == "lockstep" else time.monotonic())
 
     def handle(self, state: RobotState, t0: float | None = None) -> None:
         state, ft_stale = self.measured(state)
@@ -103,8 +94,9 @@ class ControllerShell:
         that load never changes the result (staleness still counts ticks); realtime half a period."""
         ft = self.cfg.ft
         wait_ms = 200.0 if self.node.mode == "lockstep" else 0.5e3 * self.cfg.robot.dt_s
-        self.ft = make_ft_source(ft, wait_ms=wait_ms) if ft.source == "can" else make_ft_source(ft)
-        self.node.closers.append(self.ft.close)
+        source = make_ft_source(ft, wait_ms=wait_ms) if ft.source == "can" else make_ft_source(ft)
+        self.node.closers.append(source.close)
+        self.ft = HeldWrench(source)
 
     def run(self) -> None:
         self.node.join()

@@ -174,7 +174,7 @@ class RobotShell:
             try:
                 return self.speedj.wait_seq(0, self.node.stop, 0.1)
             except DeadlockError:
-                if time.monotonic() > deadline or self.node.stop.is_set():
+                if time.monotonic() > deadline:
                     raise
                 self.publish(state)
 

@@ -17,6 +17,7 @@ from upaa.common.tick import initial_limits
 from upaa.common.wire.codec import encode
 from upaa.common.wire.messages import Lifecycle
 from upaa.services.controller.core import ControllerCore
+from upaa.services.controller.ft_source import HeldWrench, RtdeFtSource
 from upaa.services.estimator.core import EstimatorCore
 from upaa.services.robot.core import RtdeCore
 from upaa.services.robot.sim import make_plant
@@ -83,10 +84,12 @@ def run_inprocess(
     p_plus_prev = None
     pending = None
     digests: list[str] | None = [] if record_digests else None
+    ft = HeldWrench(RtdeFtSource(cfg.ft.timeout_ms))  # the controller shell's F/T input (ft.source = "rtde")
     cores.supervisor.arm()
     duration_s = nominal_duration_s(cfg.task)
     for k in range(n_max):
-        out = cores.controller.step(state, limits_prev)
+        measured, ft_stale = ft.measured(state, state.timestamp)
+        out = cores.controller.step(measured, limits_prev, ft_stale)
         p_plus = cores.estimator.step(out.telemetry)
         inputs = SupervisorInputs(out.telemetry, state, p_plus_prev, reset=k in resets)
         limits = cores.supervisor.step(k, inputs)

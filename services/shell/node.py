@@ -77,12 +77,15 @@ class Mailbox:
             return self._by_seq.get(seq)
 
     def wait_seq(self, seq: int, stop: threading.Event, timeout_s: float = DEADLOCK_S) -> Arrival:
-        """Block until the message with this seq has arrived; DeadlockError after timeout_s."""
+        """Block until the message with this seq has arrived; DeadlockError after timeout_s, and
+        InterruptedError once stop is set (a clean stop, which run_service answers with 0, not 3)."""
         deadline = time.monotonic() + timeout_s
         with self._cv:
             while seq not in self._by_seq:
+                if stop.is_set():
+                    raise InterruptedError(f"stopped while waiting for seq {seq}")
                 left = deadline - time.monotonic()
-                if left <= 0 or stop.is_set():
+                if left <= 0:
                     raise DeadlockError(f"no message with seq {seq} after {timeout_s:.1f} s")
                 self._cv.wait(min(left, 0.05))
             return self._by_seq[seq]

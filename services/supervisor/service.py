@@ -95,8 +95,6 @@ class SupervisorShell:
         try:
             return self.p_plus.wait_seq(seq, self.node.stop, ESTIMATOR_WAIT_S).msg
         except DeadlockError:
-            if self.node.stop.is_set():
-                raise
             log.warning("estimator silent at tick %d: p_plus held, then decayed", seq + 1)
             self.estimator_lost = True
             return None

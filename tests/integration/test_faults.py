@@ -1,0 +1,153 @@
+"""Every fault of docs/faults.md injected inside its service of a real distributed system."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from tests.integration.realtime import STOPPED, first_stopped_after, newest, speed, story, wait_until
+from upaa.common import faults
+from upaa.common.config import load_config
+from upaa.common.wire import codec
+from upaa.common.wire.messages import Lifecycle, Veto
+from upaa.services.runs.distributed import System
+from upaa.services.runs.inprocess import run_inprocess
+from upaa.services.shell import client as tools
+
+pytestmark = pytest.mark.integration
+
+BASE = ['robot.env="pointmass"', "task.distance=0.3"]
+DT = 0.002
+START_S = 1.0  # well after the tare window (RUNNING from tick 52)
+STOP_TICKS = 50  # the kill switch's budget, 100 ms at 500 Hz
+# A veto follows its fault within 50 ticks (overspeed ramps to tcp_speed_max at speedj_accel in 25 ms,
+# the measured power is filtered over 50 ms); stale_ft first holds: ft.timeout_ms + hold_max_ms = 270 ms.
+VETO_TICKS = {"stale_ft": 150}
+EXTRA = {"controller.ignore_alpha": ["tank.initial_j=1.0"], "ft.silent": ['ft.source="can"']}
+K0 = round(START_S / DT)
+FROM_START = ("ft.bias", "controller.ignore_alpha")  # a bias to tare; a tank too small from the start
+
+
+def cfg(name: str, mode_sets: tuple[str, ...] = ()):
+    spec = f"{name}@{0 if name in FROM_START else START_S}"
+    return load_config(overrides=[*BASE, *EXTRA.get(name, ()), *mode_sets, f'scenario.faults=["{spec}"]'],
+                       controller="upaa")  # fmt: skip
+
+
+def run_lockstep(c):
+    """(result, every state by seq, the children's exit codes) of a lockstep run that goes on 100 ms
+    past its veto, so the stop can be seen."""
+    with System(c, "lockstep") as system:
+        end = system.wait_for_end()
+        result = system.result(end)
+        if result.summary["vetoed"]:
+            after = result.summary["veto_tick"] + STOP_TICKS + 5
+            wait_until(system, lambda: max(system.collector.state) >= after, 30.0, "the ticks after the veto")
+        system.check_alive()  # no service crashed
+        states = system.collector.state.copy()
+    return result, states, {c.name: c.proc.returncode for c in system.children}
+
+
+@pytest.mark.parametrize("fault", faults.CATALOGUE, ids=lambda f: f.name)
+def test_every_fault_in_lockstep(fault):
+    c = cfg(fault.name)
+    result, states, codes = run_lockstep(c)
+    s = result.summary
+    assert codes == dict.fromkeys(codes, 0), codes  # every child stopped cleanly
+    assert s["veto_reason"] == fault.veto and s["vetoed"] == bool(fault.veto), s
+    if fault.name != "ft.silent":  # the CAN sensor runs only distributed
+        local = run_inprocess(c, record_digests=True)
+        n = len(result.digests)  # stale_limits: the collector ends one tick early (it cites a future seq)
+        assert local.digests[:n] == result.digests and len(local.digests) - n <= 1
+        assert local.summary["veto_tick"] == s["veto_tick"]
+    if fault.veto:
+        k = s["veto_tick"]
+        assert K0 <= k <= K0 + VETO_TICKS.get(fault.veto, 50), (k, K0)
+        assert speed(states[k + STOP_TICKS]) < STOPPED  # state(k + 1) is the first after limits(k)
+    else:
+        check_no_veto_outcome(fault.name, c, result)
+
+
+def check_no_veto_outcome(name: str, c, result) -> None:
+    """The outcome of the faults that must not veto, on the distributed run's own series."""
+    d = result.series
+    if name == "estimator.out_of_range":  # clamped exactly; row k holds limits(k - 1)
+        p_max = c.controller.p_max
+        assert np.all(d["p_plus"][K0 + 2 :] == p_max) and np.all(d["p_plus"][: K0 + 2] < p_max)
+    elif name == "estimator.silent":  # held, then decaying (the values: tests/unit/test_faults.py)
+        p = d["p_plus"][1:, c.task.axis]
+        assert np.all(p[K0 + 1 : K0 + 250] == pytest.approx(p[K0], rel=1e-12))
+        assert abs(p[-1] - c.controller.p_plus_initial) < abs(p[K0] - c.controller.p_plus_initial)
+    elif name == "controller.ignore_alpha":  # the draw cap holds T at T- exactly
+        assert abs(result.summary["tank_min_j"] - c.tank.t_min_j) < 1e-12 and d["alpha"].min() == 0.0
+    elif name == "ft.bias":  # tared out: w_ext as without the bias (the unit test bounds it by the noise)
+        plain = run_inprocess(load_config(overrides=BASE, controller="upaa")).series
+        assert np.mean(d["force"][:, :3] - plain["force"][:, :3]) == pytest.approx(faults.FT_BIAS_N)
+        assert np.max(np.abs(d["w_ext"] - plain["w_ext"])) < 1e-9  # float rounding of the tare
+
+
+class Vetoes:
+    """The Veto messages of a running system (their t_monotonic is the supervisor's clock)."""
+
+    def __init__(self, system: System) -> None:
+        self.seen: list[Veto] = []
+        self.sub = system.session.declare_subscriber(
+            system.keys.veto, lambda sample: self.seen.append(codec.decode(Veto, sample.payload.to_bytes()))
+        )
+
+
+@pytest.mark.parametrize(
+    "name", ["controller.underreport_energy", "robot.protective_stop", "robot.overspeed"]
+)
+def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
+    fault = faults.BY_NAME[name]
+    c = load_config(
+        overrides=[*BASE, "task.distance=1.0", f'scenario.faults=["{name}@2"]'], controller="upaa"
+    )
+    with System(c, "realtime") as system:
+        vetoes = Vetoes(system)
+        wait_until(system, lambda: vetoes.seen, 30.0, "the veto")
+        veto = vetoes.seen[0]
+        assert veto.reason == fault.veto, story(system)
+        t1 = wait_until(system, lambda: first_stopped_after(system, veto.t_monotonic), 10.0, "the stop")
+        assert t1 - veto.t_monotonic <= 0.100, (
+            f"stopped {1e3 * (t1 - veto.t_monotonic):.1f} ms after the veto"
+        )
+        # the robot's start, to within the fastest delivery (as first_stopped_after has it): at most 10 ms
+        states, arrivals = system.collector.state.copy(), dict(system.collector.state_t)
+        start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
+        assert start + 2.0 - 0.010 <= veto.t_monotonic, "the veto came before the fault"
+        time.sleep(0.3)
+        system.check_alive()
+        vetoes.sub.undeclare()
+
+
+def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears():
+    """robot.nonfinite_state@2+2 in realtime: a reset at ~2.5 s is refused, one after 4 s is granted."""
+    sets = [*BASE, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10, 1.5]"]
+    c = load_config(overrides=[*sets, 'scenario.faults=["robot.nonfinite_state@2+2"]'], controller="upaa")
+    with System(c, "realtime") as system:
+        ep, rid = system.endpoint, c.robot.id
+        wait_until(system, lambda: system.collector.veto(), 30.0, "the veto")
+        assert system.collector.veto().veto_reason == "nonfinite_state", story(system)
+        while newest(system)[0].seq * DT < 2.5:
+            time.sleep(0.01)
+        tools.reset(ep, rid)
+
+        def refused():
+            st = system.status("supervisor", 0.5)
+            return st is not None and "reset refused" in st.last_error and st.last_error
+
+        assert "nonfinite_state still fails" in wait_until(system, refused, 10.0, "the refusal")
+        assert system.collector.limits[max(system.collector.limits)].veto
+        while newest(system)[0].seq * DT < 4.2:  # the fault has cleared
+            time.sleep(0.01)
+        tools.reset(ep, rid)
+        newest_limits = lambda: system.collector.limits[max(system.collector.limits)]  # noqa: E731
+        wait_until(system, lambda: not newest_limits().veto, 10.0, "the reset to be granted")
+        # RUNNING again once the robot unlocked its protective stop (5 s after it), and moving
+        wait_until(system, lambda: newest_limits().lifecycle == Lifecycle.RUNNING, 15.0, "RUNNING")
+        wait_until(system, lambda: speed(newest(system)[0]) > 0.01, 10.0, "motion after the reset")
+        system.check_alive()
