@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run test lint bench
+.PHONY: setup run test lint bench compose
 
 $(BIN)/upaa: pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -22,3 +22,9 @@ test: setup
 
 bench: setup
 	$(BIN)/upaa bench
+
+# docker compose with this installation's credentials (generated on first use, docker-compose.yml),
+# the containers running as the owner of their 0600 files.
+compose: setup
+	$(BIN)/upaa secrets init --if-missing
+	UPAA_UID=$$(id -u) UPAA_GID=$$(id -g) docker compose up --build

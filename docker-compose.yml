@@ -1,8 +1,10 @@
-# upaa in containers: `docker compose up`. One image (deploy/Dockerfile) for the router and the four
-# services, the same configuration files as `upaa up --secure` (deploy/config, mounted read-only), and
-# credentials from deploy/secrets as compose secrets. Always secure: every service is a client of the
-# router with its own identity. Why each setting (endpoints, restart policies, real-time limits):
-# docs/deployment.md.
+# upaa in containers. One image (deploy/Dockerfile) for the router and the four services, the same
+# configuration files as `upaa up --secure` (deploy/config, mounted read-only), and this
+# installation's credentials from deploy/secrets as compose secrets. Always secure: every service is a
+# client of the router with its own identity. None ships: generate them first (`upaa secrets init`),
+# and run the containers as yourself so they can read your 0600 files (UPAA_UID and UPAA_GID set to
+# the output of `id -u` and `id -g`). `make compose` does both.
+# Why each setting (endpoints, restart policies, real-time limits, credentials): docs/deployment.md.
 
 x-upaa: &upaa
   image: upaa:dev
@@ -10,6 +12,8 @@ x-upaa: &upaa
     context: .
     dockerfile: deploy/Dockerfile
   init: true
+  # The owner of deploy/secrets (compose file secrets are bind mounts that keep the host's 0600 mode).
+  user: "${UPAA_UID:-10001}:${UPAA_GID:-10001}"
   # Real-time limits (docs/deployment.md, "Real-time settings"); without them the services run unprioritised.
   cap_add:
     - SYS_NICE
@@ -101,7 +105,7 @@ services:
              "--service", "estimator", "--user", "estimator",
              "--password-file", "/run/secrets/estimator_password"]
 
-# Development credentials (obviously fake); replace them before any shared use (docs/deployment.md).
+# Generated per installation by `upaa secrets init` (deploy/secrets is git-ignored; docs/deployment.md).
 # The operator's password is for `upaa kill/reset --user operator` from outside; no container needs it.
 secrets:
   zenoh_users:

@@ -38,21 +38,33 @@ def env_of(service: dict[str, Any]) -> dict[str, str]:
     return {k: str(v) for k, v in env.items()}
 
 
-def local_path(compose: dict[str, Any], path: str) -> Path | None:
-    """The repository file behind a container path (config mount or a secret), None if not one."""
+SECRETS_DIR = "./deploy/secrets/"  # where compose reads the generated credentials
+
+
+def local_path(compose: dict[str, Any], path: str, secrets: Path | None = None) -> Path | None:
+    """The repository file behind a container path (config mount or a secret), None if not one.
+
+    secrets: the folder `upaa secrets init` wrote, standing in for deploy/secrets (None: the repo's).
+    """
     if path.startswith(CONFIG_MOUNT + "/"):
         return REPO / "deploy" / "config" / path[len(CONFIG_MOUNT) + 1 :]
     if path.startswith(SECRETS_MOUNT + "/"):
         secret = compose.get("secrets", {}).get(path[len(SECRETS_MOUNT) + 1 :])
-        return (REPO / secret["file"]).resolve() if secret else Path("/nonexistent-secret") / path
+        if not secret:
+            return Path("/nonexistent-secret") / path
+        file = secret["file"]
+        if secrets is not None and file.startswith(SECRETS_DIR):
+            return secrets / file[len(SECRETS_DIR) :]
+        return (REPO / file).resolve()
     return None
 
 
-def localize(compose: dict[str, Any], argv: list[str], hosts: dict[str, str]) -> list[str]:
-    """argv with container paths mapped to repo files and tcp/NAME:PORT to the given local endpoints."""
+def localize(compose: dict[str, Any], argv: list[str], hosts: dict[str, str],
+             secrets: Path | None = None) -> list[str]:  # fmt: skip
+    """argv with container paths mapped to local files and tcp/NAME:PORT to the given local endpoints."""
     out = []
     for arg in argv:
-        mapped = local_path(compose, arg)
+        mapped = local_path(compose, arg, secrets)
         arg = str(mapped) if mapped is not None else arg
         for remote, local in hosts.items():
             arg = arg.replace(remote, local)

@@ -1,9 +1,11 @@
-"""Secure-mode command-line options (--secure, --user, --password-file) and the credentials they name."""
+"""Secure mode on the command line: --secure, --user, --password-file, and `upaa secrets init`."""
 
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from upaa.services.shell.security import Credentials
@@ -15,7 +17,8 @@ def add_auth_args(p: argparse.ArgumentParser, who: str) -> None:
     p.add_argument("--user", help=f"Zenoh identity (default: {who})")
     p.add_argument(
         "--password-file",
-        help="password on line 1 (default USER.password in $UPAA_SECRETS_DIR, else in ./deploy/secrets)",
+        help="password on line 1 (default USER.password in $UPAA_SECRETS_DIR, else in ./deploy/secrets; "
+        "`upaa secrets init` makes them)",
     )
 
 
@@ -26,3 +29,32 @@ def credentials_from(args: argparse.Namespace, default_user: str) -> Credentials
     from upaa.services.shell.security import Credentials  # imports zenoh: not for `upaa --help`
 
     return Credentials.from_file(args.user or default_user, args.password_file)
+
+
+def cmd_secrets_init(args: argparse.Namespace) -> int:
+    """Generate this installation's credentials; print where they are, never what they are."""
+    from upaa.services.shell import security
+
+    folder = Path(args.dir) if args.dir else security.secrets_dir()
+    try:
+        if args.if_missing:
+            security.ensure_secrets(folder)
+        else:
+            security.init_secrets(folder, force=args.force)
+    except (security.SecurityError, OSError) as exc:
+        print(f"upaa secrets init: {exc}", file=sys.stderr)
+        return 1
+    names = ", ".join(f.name for f in security.secret_files(folder))
+    print(f"upaa secrets: {folder.resolve()} holds {names} (folder 0700, files 0600)")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    p = sub.add_parser("secrets", help="this installation's secure-mode credentials")
+    actions = p.add_subparsers(dest="action", required=True)
+    p = actions.add_parser("init", help="generate a random password per identity and the router's users file")
+    p.add_argument("--dir", help="where (default $UPAA_SECRETS_DIR, else ./deploy/secrets)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--force", action="store_true", help="replace existing credentials")
+    mode.add_argument("--if-missing", action="store_true", help="keep existing credentials (exit 0)")
+    p.set_defaults(handler=cmd_secrets_init)

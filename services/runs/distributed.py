@@ -27,7 +27,7 @@ from upaa.services.runs.children import Child, ChildError, spawn, wait_for_line
 from upaa.services.runs.inprocess import RunResult, max_ticks
 from upaa.services.runs.series import Series
 from upaa.services.runs.summary import summarize
-from upaa.services.shell import zenoh_config
+from upaa.services.shell import security, zenoh_config
 from upaa.services.shell.procstat import ProcessWindow
 from upaa.services.shell.security import Credentials
 
@@ -228,8 +228,9 @@ class System:
     """A running system: the router, the four services and a RunCollector (a context manager).
 
     Leaving the context stops every child by its process group, robot first, even on error.
-    secure: the router checks usrpwd (the secrets folder, shell/security.py) and the shipped access
-    control, every service is a client of it with its own identity, and the collector is the observer.
+    secure: the router checks usrpwd (the secrets folder, shell/security.py, generated on first use)
+    and the shipped access control, every service is a client of it with its own identity, and the
+    collector is the observer.
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
@@ -272,6 +273,8 @@ class System:
         self.endpoint = zenoh_config.endpoint(port)
         secure = ["--secure"] if self.secure else []
         env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}  # merged into the file
+        if self.secure:  # first use generates them; every child reads the same folder
+            env[security.SECRETS_ENV] = str(security.ensure_secrets().resolve())
         router = spawn("router", ["run", "router", "--port", str(port), *secure], self.workdir, env=env)
         self.children.append(router)
         try:

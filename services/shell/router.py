@@ -25,9 +25,12 @@ def main(
     """Run the router; print one ready line; return 0 after a signal.
 
     listen overrides tcp/127.0.0.1:port (docker compose: tcp/router:7447). secure turns on usrpwd
-    with the users file and the access control file (defaults in services/shell/security.py).
+    with the users file and the access control file (defaults in services/shell/security.py); with
+    the default users file, the credentials are generated on first use.
     """
     ep = zenoh_config.check_endpoint(listen) if listen else zenoh_config.endpoint(port)
+    if secure and users_file is None:
+        zenoh_security.ensure_secrets()  # first use: this installation's own random passwords
     security = zenoh_security.router_security(users_file, acl_file) if secure else {}
     cfg = zenoh_config.build("router", [ep], lowlatency=lowlatency, lease_ms=lease_ms, **security)
     stop = threading.Event()

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,11 +14,14 @@ import zenoh
 
 # The access control ships with the package; deploy/config/zenoh-acl.json5 is the operators' copy.
 DEFAULT_ACL = Path(__file__).resolve().with_name("zenoh-acl.json5")
-# Credentials belong to one installation and never ship: they are read from $UPAA_SECRETS_DIR, or
-# from deploy/secrets below the current folder (a checkout, as docker compose reads them).
+# Credentials belong to one installation and never ship: they are generated on first use (or by
+# `upaa secrets init`) into $UPAA_SECRETS_DIR, or into deploy/secrets below the current folder (a
+# checkout, git-ignored, as docker compose reads them).
 SECRETS_ENV = "UPAA_SECRETS_DIR"
 # One identity per service, plus a person who may kill and reset, and a read-only observer.
 IDENTITIES = ("robot", "controller", "supervisor", "estimator", "operator", "observer")
+PASSWORD_BYTES = 32  # secrets.token_urlsafe(32): 256 random bits, 43 characters
+FILE_MODE, DIR_MODE = 0o600, 0o700  # only the installing user reads them
 
 
 class SecurityError(ValueError):
@@ -53,8 +58,9 @@ class Credentials:
             lines = file.read_text().splitlines()
         except OSError as exc:
             raise SecurityError(
-                f"cannot read the password of {user!r} from {file}: {exc} (pass --password-file, or set "
-                f"{SECRETS_ENV} to the folder of the <identity>.password files)"
+                f"cannot read the password of {user!r} from {file}: {exc} (`upaa secrets init` makes "
+                f"them; or pass --password-file, or set {SECRETS_ENV} to the folder of the "
+                "<identity>.password files)"
             ) from exc
         password = lines[0].strip() if lines else ""
         if not user or ":" in user or not password:
@@ -63,6 +69,64 @@ class Credentials:
 
     def usrpwd(self) -> dict[str, str]:
         return {"user": self.user, "password": self.password}
+
+
+def secret_files(folder: Path) -> list[Path]:
+    """The files one installation's credentials consist of: every <identity>.password and users.txt."""
+    return [folder / f"{user}.password" for user in IDENTITIES] + [folder / "users.txt"]
+
+
+def init_secrets(folder: str | Path | None = None, force: bool = False) -> Path:
+    """Write a random password per identity and the router's users file from them; the folder.
+
+    The folder gets mode 0700 and every file 0600. Existing credentials are kept (SecurityError)
+    unless force: replacing them locks out every process started with the old ones.
+    """
+    folder = Path(folder or secrets_dir())
+    present = [f.name for f in secret_files(folder) if f.exists()]
+    if present and not force:
+        raise SecurityError(f"{folder} already holds credentials ({', '.join(present)}); "
+                            "--force replaces them")  # fmt: skip
+    folder.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+    folder.chmod(DIR_MODE)
+    passwords = {user: secrets.token_urlsafe(PASSWORD_BYTES) for user in IDENTITIES}
+    for user, password in passwords.items():
+        _write_private(folder / f"{user}.password", f"{password}\n")
+    _write_private(folder / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    return folder
+
+
+def ensure_secrets(folder: str | Path | None = None) -> Path:
+    """The credentials of first use: generated (init_secrets) unless every file is there already.
+
+    Processes that start together take turns (a lock on the folder). A partial set is an error, never
+    completed, since its passwords would no longer agree with the users file.
+    """
+    folder = Path(folder or secrets_dir())
+    folder.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        present = [f.exists() for f in secret_files(folder)]
+        if not any(present):
+            return init_secrets(folder)
+        if not all(present):
+            raise SecurityError(f"{folder}: some credentials are missing; `upaa secrets init --force` "
+                                "makes a new set (restart every process afterwards)")  # fmt: skip
+        return folder
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write text to path with mode 0600 from the first byte, replacing the file atomically."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE)
+    try:
+        os.write(fd, text.encode())
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
 
 
 def read_users(path: str | Path | None = None) -> dict[str, str]:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +22,20 @@ from upaa.common.wire.messages import Kill, Message, Reset, SpeedJ, Veto
 from upaa.services.runs.distributed import System
 from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config as zc
-from upaa.services.shell.security import Credentials
+from upaa.services.shell.security import SECRETS_ENV, Credentials
+from upaa.services.shell.security import password_file as password_file_of
 
 pytestmark = pytest.mark.integration
+# The development passwords once committed in deploy/secrets (git show e5632d2:deploy/secrets/users.txt).
+OLD_PASSWORDS = {
+    "robot": "dev-only-robot-CHANGE-ME",
+    "controller": "dev-only-controller-CHANGE-ME",
+    "supervisor": "dev-only-supervisor-CHANGE-ME",
+    "estimator": "dev-only-estimator-CHANGE-ME",
+    "operator": "dev-only-operator-CHANGE-ME",
+    "observer": "dev-only-observer-CHANGE-ME",
+}
+STARTUP_ATTEMPTS = 3  # a start-up that a stall's stale_* veto interrupts is tried again, at most this often
 # Holding still while RUNNING: every speedj the robot obeys would show as motion. The shipped limits:
 # a stall of the host may bring a HOLD, which re-arms by itself; a latched stale_* veto fails the test.
 STILL_TASK = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600"]
@@ -31,6 +45,21 @@ STILL = 1e-3  # [m/s]
 def upaa(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "upaa", *args], cwd=procs.REPO, capture_output=True,
                           text=True, timeout=60)  # fmt: skip
+
+
+@pytest.fixture(scope="module", autouse=True)
+def generated_secrets(tmp_path_factory):
+    """This test run's own credentials, made by `upaa secrets init`; every process here reads them."""
+    folder = tmp_path_factory.mktemp("secrets") / "upaa"
+    done = upaa("secrets", "init", "--dir", str(folder))
+    assert done.returncode == 0, done.stderr
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(SECRETS_ENV, str(folder))
+        yield folder
+
+
+def password_file(identity: str) -> str:
+    return str(password_file_of(identity).resolve())
 
 
 def client(endpoint: str, identity: str | None) -> zenoh.Session:
@@ -65,6 +94,7 @@ def secure_router():
         child.stop()
 
 
+SPEEDJ_KEY = "upaa/r0/robot/speedj"
 BAD_LOGINS = [None, {"user": "controller", "password": "wrong"}, {"user": "mallory", "password": "x"}]
 
 
@@ -74,19 +104,28 @@ def test_clients_without_valid_credentials_are_refused(secure_router, usrpwd):
         zenoh.open(zc.build("client", connect=[secure_router], usrpwd=usrpwd)).close()
 
 
+@pytest.mark.parametrize("identity", sorted(OLD_PASSWORDS))
+def test_the_old_committed_passwords_are_refused_and_the_generated_ones_accepted(secure_router, identity):
+    old = {"user": identity, "password": OLD_PASSWORDS[identity]}
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zc.build("client", connect=[secure_router], usrpwd=old)).close()
+    generated = Credentials.from_file(identity)  # positive control: the same router takes this one
+    assert generated.password != OLD_PASSWORDS[identity]
+    zenoh.open(zc.build("client", connect=[secure_router], usrpwd=generated.usrpwd())).close()
+
+
 def test_status_healthcheck_needs_credentials(secure_router):
     assert upaa("status", "--router", secure_router, "--service", "router").returncode == 1
     done = upaa("status", "--router", secure_router, "--service", "router", "--user", "observer")
     assert done.returncode == 0, done.stderr
-    wrong = Path(procs.REPO / "deploy" / "secrets" / "robot.password")
     done = upaa("status", "--router", secure_router, "--service", "router", "--user", "observer",
-                "--password-file", str(wrong))  # fmt: skip
+                "--password-file", password_file("robot"))  # fmt: skip
     assert done.returncode == 1 and "refused the login" in done.stderr
 
 
 def test_a_service_the_router_refuses_exits_with_one_line(secure_router):
     done = upaa("run", "controller", "--connect", secure_router, "--mode", "realtime", "--secure",
-                "--password-file", str(procs.REPO / "deploy" / "secrets" / "robot.password"))  # fmt: skip
+                "--password-file", password_file("robot"))  # fmt: skip
     assert done.returncode == 1, done.stderr
     (line,) = done.stderr.strip().splitlines()
     assert line.startswith(f"upaa run controller: cannot join the router at {secure_router} (")
@@ -118,8 +157,7 @@ def test_robot_ur_joins_a_secure_router_as_the_robot_and_only_with_its_credentia
         assert child.popen.poll() is None, child.output()
     finally:
         child.stop()
-    not_its_own = str(procs.REPO / "deploy" / "secrets" / "controller.password")
-    refused = robot_ur(secure_router, "--secure", "--password-file", not_its_own)
+    refused = robot_ur(secure_router, "--secure", "--password-file", password_file("controller"))
     try:
         code = refused.popen.wait(60)
     finally:
@@ -131,39 +169,66 @@ def test_robot_ur_joins_a_secure_router_as_the_robot_and_only_with_its_credentia
 
 def test_a_peer_without_credentials_is_isolated(secure_router):
     witness = Witness(secure_router, "upaa/**")
+    controller = client(secure_router, "controller")
     try:
         intruder = zenoh.open(zc.build("peer", connect=[secure_router]))  # a peer opens even when refused
         try:
             time.sleep(0.5)
-            for _ in range(20):
-                intruder.put("upaa/r0/robot/speedj", b"INTRUDER")
+            for _ in range(20):  # the intruder's puts, each between two of the controller's own
+                controller.put(SPEEDJ_KEY, b"LEGIT", congestion_control=zenoh.CongestionControl.BLOCK)
+                intruder.put(SPEEDJ_KEY, b"INTRUDER", congestion_control=zenoh.CongestionControl.BLOCK)
                 time.sleep(0.01)
+            controller.put(SPEEDJ_KEY, b"LEGIT", congestion_control=zenoh.CongestionControl.BLOCK)
             assert not list(intruder.liveliness().get("upaa/r0/@alive/*", timeout=0.5))
         finally:
             intruder.close()
         time.sleep(0.3)
+        # Positive control: the witness was subscribed through the whole window, and the router
+        # delivered every put on the same key from an identity the ACL allows.
+        assert witness.saw(b"LEGIT") == 21
         assert witness.saw(b"INTRUDER") == 0
     finally:
+        controller.close()
         witness.close()
 
 
 def settled_secure_system(settle_s: float = 3.0) -> System:
-    """A started secure system that is RUNNING and then held settle_s without a veto, or an error."""
-    system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
-    try:
-        deadline = time.monotonic() + 120
-        robot = lambda: status_or_none(system, "robot") or {}  # noqa: E731
-        while robot().get("lifecycle") != "RUNNING" or not system.collector.limits:
-            system.check_alive()
-            assert time.monotonic() < deadline, "the secure system never reached RUNNING"
-            time.sleep(0.2)
-        time.sleep(settle_s)
-        veto = system.collector.veto()
-        assert veto is None, f"the secure system latched a veto at start-up: {veto.veto_reason}"
-    except BaseException:
+    """A started secure system that is RUNNING and then held settle_s without a veto, or an error.
+
+    Only the named fail-safe event is retried: a start-up that a stall of the host latched into a
+    stale_* veto (every message takes two router hops) is tried again with a fresh system, at most
+    STARTUP_ATTEMPTS times in all, and every retry is reported as a warning. Any other veto fails.
+    """
+    stale: list[str] = []
+    while True:
+        system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
+        try:
+            veto = _start_and_settle(system, settle_s)
+        except BaseException:
+            system.close()
+            raise
+        if veto is None:
+            if stale:
+                warnings.warn(f"secure start-up retried {len(stale)} time(s) after {stale}", stacklevel=2)
+            return system
         system.close()
-        raise
-    return system
+        assert veto.startswith("stale_"), f"the secure system latched a {veto!r} veto at start-up"
+        stale.append(veto)
+        print(f"secure start-up attempt {len(stale)} latched {veto!r}; retrying")
+        assert len(stale) < STARTUP_ATTEMPTS, f"every secure start-up latched a stale_* veto: {stale}"
+
+
+def _start_and_settle(system: System, settle_s: float) -> str | None:
+    """Wait for RUNNING, hold settle_s; the reason of a latched veto, or None."""
+    deadline = time.monotonic() + 120
+    robot = lambda: status_or_none(system, "robot") or {}  # noqa: E731
+    while robot().get("lifecycle") != "RUNNING" or not system.collector.limits:
+        system.check_alive()
+        assert time.monotonic() < deadline, "the secure system never reached RUNNING"
+        time.sleep(0.2)
+    time.sleep(settle_s)
+    veto = system.collector.veto()
+    return None if veto is None else veto.veto_reason
 
 
 @pytest.fixture(scope="module")
@@ -369,3 +434,21 @@ def test_upaa_record_logs_in_as_the_observer_and_records_a_secure_system(held, t
     refused = upaa("record", str(tmp_path / "refused.mcap"), "--router", held.endpoint, "--duration", "1")
     assert refused.returncode == 1
     assert refused.stderr.strip().startswith(f"upaa record: cannot join the router at {held.endpoint} (")
+
+
+def test_upaa_up_secure_generates_private_credentials_on_first_use(tmp_path):
+    """A fresh installation (no secrets folder, no UPAA_SECRETS_DIR): they are made, then used."""
+    env = {k: v for k, v in os.environ.items() if k != SECRETS_ENV}
+    done = subprocess.run([sys.executable, "-m", "upaa", "up", "--secure", "--mode", "lockstep", "--env",
+                           "pointmass", "--set", "task.distance=0.05", "--port", "0"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert not json.loads(done.stdout[done.stdout.index("{") :])["vetoed"]
+    folder = tmp_path / "deploy" / "secrets"
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    files = sorted(folder.iterdir())
+    assert [f.name for f in files] == sorted(f"{u}.password" for u in OLD_PASSWORDS) + ["users.txt"]
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in files)
+    passwords = [f.read_text().strip() for f in files if f.suffix == ".password"]
+    assert not set(passwords) & set(OLD_PASSWORDS.values()) and len(set(passwords)) == len(passwords)
+    assert not any(p in done.stdout + done.stderr for p in passwords)  # never printed

@@ -3,14 +3,17 @@
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 
-from tests.compose_file import REPO, child_env, load, localize
+from tests.compose_file import REPO, child_env, load
+from tests.compose_file import localize as localize_with
 from tests.integration import procs
 from upaa.common.config import load_config
 from upaa.common.law.reference import nominal_duration_s
@@ -49,15 +52,23 @@ def wait_healthy(
         time.sleep(0.5)
 
 
-def test_compose_services_complete_a_short_push():
-    veto = compose_push(load())
+def test_compose_services_complete_a_short_push(tmp_path):
+    secrets = tmp_path / "deploy-secrets"  # first use: `upaa secrets init`, then `docker compose up`
+    done = subprocess.run([sys.executable, "-m", "upaa", "secrets", "init", "--dir", str(secrets)], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    veto = compose_push(load(), secrets)
     assert veto is None, veto
 
 
-def compose_push(compose: dict) -> Limits | None:
-    """Start the compose services in their order, run the push, check every healthcheck; the veto."""
+def compose_push(compose: dict, secrets: Path) -> Limits | None:
+    """Start the compose services in their order, run the push, check every healthcheck; the veto.
+
+    secrets: the folder `upaa secrets init` wrote, where compose would read deploy/secrets.
+    """
     endpoint = zc.endpoint(zc.free_port())
     hosts = {"tcp/router:7447": endpoint}
+    localize = functools.partial(localize_with, secrets=secrets)
     services = compose["services"]
     children: dict[str, procs.Child] = {}
     session = None

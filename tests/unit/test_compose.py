@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from tests.compose_file import COMPOSE, REPO, env_of, load, local_path
+from tests.compose_file import COMPOSE, REPO, SECRETS_DIR, env_of, load, local_path
 from upaa.common.config import ENV_PREFIX, load_config
 from upaa.services.cli import build_parser
 from upaa.services.shell import security as zenoh_security
@@ -22,6 +22,12 @@ SOURCES = [p for d in ("common", "services") for p in (REPO / d).rglob("*.py")]
 @pytest.fixture(scope="module")
 def compose():
     return load()
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """This installation's credentials, as `upaa secrets init` makes them before `docker compose up`."""
+    return zenoh_security.init_secrets(tmp_path_factory.mktemp("secrets") / "deploy-secrets")
 
 
 def parse(argv: list[str]):
@@ -72,10 +78,25 @@ def test_realtime_settings_config_mount_and_dependencies(compose, name):
         assert svc["depends_on"] == {"router": {"condition": "service_healthy"}}
 
 
-def test_every_referenced_file_exists(compose):
+def test_the_secrets_are_the_generated_files_and_never_committed(compose):
+    generated = {f.name for f in zenoh_security.secret_files(REPO / "deploy" / "secrets")}
+    files = [secret["file"] for secret in compose["secrets"].values()]
+    assert files and all(f.startswith(SECRETS_DIR) and f[len(SECRETS_DIR) :] in generated for f in files)
+    tracked = subprocess.run(["git", "ls-files", "deploy/secrets"], cwd=REPO, capture_output=True, text=True)
+    assert tracked.returncode == 0 and tracked.stdout.split() == ["deploy/secrets/README.md"], tracked.stdout
+    ignored = subprocess.run(["git", "check-ignore", *files], cwd=REPO, capture_output=True, text=True)
+    assert ignored.stdout.split() == files, "git must ignore every generated credential"
+
+
+def test_containers_run_as_the_owner_of_the_secrets():
+    for name, svc in load()["services"].items():
+        assert svc["user"] == "10001:10001", name  # the image's own unprivileged user by default
+    for name, svc in load({"UPAA_UID": "1234", "UPAA_GID": "5678"})["services"].items():
+        assert svc["user"] == "1234:5678", name  # `make compose`: the user who ran `upaa secrets init`
+
+
+def test_every_referenced_file_exists(compose, generated):
     assert (REPO / compose["services"]["router"]["build"]["dockerfile"]).is_file()
-    for secret in compose["secrets"].values():
-        assert (REPO / secret["file"]).is_file(), secret
     for name, svc in compose["services"].items():
         for volume in svc["volumes"]:
             assert (REPO / volume.split(":")[0]).exists(), volume
@@ -83,7 +104,7 @@ def test_every_referenced_file_exists(compose):
         paths = [a for a in argv if a.startswith("/")]
         assert paths, name
         for path in paths:
-            local = local_path(compose, path)
+            local = local_path(compose, path, generated)
             assert local is not None and local.is_file(), f"{name}: {path} -> {local}"
         for secret in svc.get("secrets", []):
             assert secret in compose["secrets"], (name, secret)
@@ -102,23 +123,15 @@ def test_every_environment_variable_is_consumed(compose):
                 assert re.search(rf'"{var}"', code), f"{name}: nothing in common/ or services/ reads {var}"
 
 
-def test_credentials_never_inline(compose):
-    passwords = set(zenoh_security.read_users().values())
+def test_credentials_never_inline(compose, generated):
+    passwords = set(zenoh_security.read_users(generated / "users.txt").values())
     text = COMPOSE.read_text()
-    assert not any(p in text for p in passwords)
+    assert len(passwords) == len(zenoh_security.IDENTITIES) and not any(p in text for p in passwords)
+    assert "dev-only" not in text and "CHANGE-ME" not in text  # the old committed ones
     for svc in compose["services"].values():
         assert not any(re.search("pass|secret|token", k, re.I) for k in env_of(svc))
         argv = svc["command"] + svc["healthcheck"]["test"]
         assert "--password" not in argv
-
-
-def test_dev_credentials_agree_with_the_acl():
-    users = zenoh_security.read_users()
-    subjects = {u for s in zenoh_security.load_acl()["subjects"] for u in s["usernames"]}
-    assert set(users) == subjects == set(zenoh_security.IDENTITIES)
-    for user, password in users.items():
-        assert zenoh_security.Credentials.from_file(user).password == password
-        assert "dev-only" in password, "the example credentials must look fake"
 
 
 def test_dockerfile_slim_nonroot_and_no_secrets():

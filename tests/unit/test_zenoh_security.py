@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import stat
+from pathlib import Path
+
 import pytest
 import zenoh
 
+from upaa.services import cli
 from upaa.services.shell import security as zs
 from upaa.services.shell import zenoh_config as zc
 
@@ -81,7 +85,8 @@ def test_credentials_from_files(tmp_path):
         zs.Credentials.from_file("controller", tmp_path / "missing")
 
 
-def test_router_security_and_a_bad_acl(tmp_path):
+def test_router_security_and_a_bad_acl(tmp_path, monkeypatch):
+    monkeypatch.setenv(zs.SECRETS_ENV, str(zs.init_secrets(tmp_path / "secrets")))
     sec = zs.router_security(None, None)
     cfg = zc.build("router", [zc.endpoint(zc.free_port())], **sec)
     assert cfg.get_json("transport/auth/usrpwd/dictionary_file").strip('"') == str(zs.users_file().resolve())
@@ -108,3 +113,59 @@ def test_container_names_only_when_listed(monkeypatch):
         monkeypatch.setenv(zc.DOCKER_HOSTS_ENV, bad)
         with pytest.raises(zc.ZenohConfigError):
             zc.docker_hosts()
+
+
+def mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+def test_generated_credentials_are_random_private_and_agree_with_the_acl(tmp_path):
+    folder = zs.init_secrets(tmp_path / "a" / "secrets")
+    users = zs.read_users(folder / "users.txt")
+    subjects = {u for s in zs.load_acl()["subjects"] for u in s["usernames"]}
+    assert set(users) == subjects == set(zs.IDENTITIES)
+    for user, password in users.items():
+        assert zs.Credentials.from_file(user, folder / f"{user}.password").password == password
+        assert len(password) == 43  # token_urlsafe(32): 256 bits in base64url
+    other = zs.read_users(zs.init_secrets(tmp_path / "b") / "users.txt")
+    assert len(set(users.values()) | set(other.values())) == 2 * len(zs.IDENTITIES)  # no two alike
+    assert mode(folder) == 0o700
+    assert sorted(f.name for f in folder.iterdir()) == sorted(f.name for f in zs.secret_files(folder))
+    assert all(mode(f) == 0o600 for f in folder.iterdir())
+
+
+def test_init_refuses_to_overwrite_unless_forced_and_ensure_keeps_them(tmp_path):
+    folder = zs.init_secrets(tmp_path)
+    before = zs.read_users(folder / "users.txt")
+    with pytest.raises(zs.SecurityError, match="already holds credentials"):
+        zs.init_secrets(folder)
+    assert zs.ensure_secrets(folder) == folder and zs.read_users(folder / "users.txt") == before
+    zs.init_secrets(folder, force=True)
+    after = zs.read_users(folder / "users.txt")
+    assert set(after) == set(before) and not set(after.values()) & set(before.values())
+    assert all(mode(f) == 0o600 for f in folder.iterdir())
+
+
+def test_ensure_generates_on_first_use_and_refuses_a_partial_set(tmp_path, monkeypatch):
+    monkeypatch.setenv(zs.SECRETS_ENV, str(tmp_path / "first-use"))
+    folder = zs.ensure_secrets()
+    assert folder == tmp_path / "first-use" and set(zs.read_users()) == set(zs.IDENTITIES)
+    (folder / "robot.password").unlink()
+    with pytest.raises(zs.SecurityError, match="some credentials are missing"):
+        zs.ensure_secrets()
+    assert not (folder / "robot.password").exists()  # never completed with a password the router lacks
+
+
+def test_upaa_secrets_init_says_where_never_what(tmp_path, capsys):
+    folder = tmp_path / "s"
+    assert cli.main(["secrets", "init", "--dir", str(folder)]) == 0
+    out = capsys.readouterr()
+    passwords = zs.read_users(folder / "users.txt").values()
+    assert str(folder) in out.out and not any(p in out.out + out.err for p in passwords)
+    assert cli.main(["secrets", "init", "--dir", str(folder)]) == 1
+    assert "--force" in capsys.readouterr().err
+    kept = dict(zs.read_users(folder / "users.txt"))
+    assert cli.main(["secrets", "init", "--dir", str(folder), "--if-missing"]) == 0
+    assert zs.read_users(folder / "users.txt") == kept
+    assert cli.main(["secrets", "init", "--dir", str(folder), "--force"]) == 0
+    assert zs.read_users(folder / "users.txt") != kept
