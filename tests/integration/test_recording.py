@@ -28,6 +28,10 @@ from upaa.services.shell import zenoh_config
 pytestmark = pytest.mark.integration
 
 KEYS = Keys("r0")
+# The replay-timing test: the recording's first WINDOW_S of log time, replayed at 1x and 4x. Long
+# enough that 4x (0.5 s) and 1x (2 s) stay apart by more than the slack.
+WINDOW_S = 2.0
+PACING_SLACK_S = 0.2  # one late wake-up of the replaying thread on a loaded 2-core machine
 TOPICS = {KEYS.state, KEYS.speedj, KEYS.truth, KEYS.telemetry, KEYS.limits, KEYS.p_plus}
 
 
@@ -160,16 +164,26 @@ def test_replay_republishes_every_message_in_order_in_the_wire_format(recorded, 
 
 def test_replay_keeps_the_recorded_timing_or_goes_faster(recorded, router) -> None:
     msgs = list(Recording(recorded.path).messages())
-    window = [m for m in msgs if m.log_time_ns - msgs[0].log_time_ns <= 0.3e9]  # the first 0.3 s
-    cut = recorded.path.parent / "first-300ms.mcap"
+    window = [m for m in msgs if m.log_time_ns - msgs[0].log_time_ns <= WINDOW_S * 1e9]
+    cut = recorded.path.parent / "first-window.mcap"
     _rewrite(recorded.path, cut, len(window))
     span = (window[-1].log_time_ns - window[0].log_time_ns) * 1e-9
+    flat_out = replay.replay(cut, router, rate=None)  # what the messages cost without pacing
     slow = replay.replay(cut, router, rate=1.0)
     fast = replay.replay(cut, router, rate=4.0)
-    assert slow.messages == fast.messages == len(window)
-    # paced on the recorded log times: never early (the upper bounds only catch a hang: CI may be loaded)
-    assert span - 0.02 <= slow.duration_s <= span + 10.0
-    assert span / 4 - 0.02 <= fast.duration_s <= span + 10.0
+    print(
+        f"replay of {len(window)} messages over {span:.3f} s: flat out {flat_out.duration_s:.3f} s, "
+        f"1x {slow.duration_s:.3f} s, 4x {fast.duration_s:.3f} s"
+    )
+    assert flat_out.messages == slow.messages == fast.messages == len(window)
+    assert span > 0.8 * WINDOW_S  # the recording covers the window (a lockstep run of several seconds)
+    # Paced on the recorded log times from the first message, absolutely (a late wake-up is caught up,
+    # never accumulated): never early, and late by at most the un-paced cost of the messages plus one
+    # wake-up on a loaded machine (PACING_SLACK_S).
+    for rate, run in ((1.0, slow), (4.0, fast)):
+        late_s = run.duration_s - span / rate
+        assert 0.0 <= late_s <= flat_out.duration_s + PACING_SLACK_S, (rate, run)
+    assert fast.duration_s < 0.5 * slow.duration_s  # 4x is not 1x: the bounds above leave no doubt
 
 
 def _rewrite(src: Path, dst: Path, n: int) -> None:
