@@ -143,4 +143,5 @@ class Looker:
         if self.renderer is not None:
             self.renderer.close()
         if self.written:
-            say(f"--frames: wrote {self.written} PNG frames to {self.frames_dir}")
+            gl = os.environ.get("MUJOCO_GL", "")
+            say(f"--frames: wrote {self.written} PNG frames to {self.frames_dir} (offscreen, MUJOCO_GL={gl})")
