@@ -77,10 +77,12 @@ class SupervisorCore:
         if inp.telemetry is not None:
             self._integrate(inp.telemetry)
         self._approve_p_plus(inp)
+        if inp.state is not None:
+            self._filter_power(inp.state)
         reason = self._check(inp) or self._grade_staleness(k, inp)
         if reason and not self.vetoed:
             self._latch(k, reason)
-        elif inp.reset and self.vetoed and not reason:
+        elif inp.reset and self.vetoed and not reason and not self._reset_refused(inp):
             self.veto_reason = ""
             self._arm(self.cfg.ft.tare_ticks)
         self._advance_lifecycle(inp)
@@ -207,14 +209,28 @@ class SupervisorCore:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         return ""
 
-    def _check_state(self, st: RobotState) -> str:
+    def _reset_refused(self, inp: SupervisorInputs) -> bool:
+        """A reset waits while an input is stale or the robot's state fails a check. The robot's
+        protective stop is the veto's own doing, so it does not refuse it: ARMED waits for its release."""
+        tel, st = inp.telemetry, inp.state
+        if inp.stale or (tel is not None and tel.ft_stale):
+            return True
+        return st is not None and bool(self._check_state(st, own_stop=True))
+
+    def _filter_power(self, st: RobotState) -> None:
+        """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
+        force, speed = st.actual_TCP_force[:3], st.actual_TCP_speed[:3]
+        if np.all(np.isfinite(force)) and np.all(np.isfinite(speed)):
+            self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
+
+    def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
+        """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
         force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
         if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
             return "nonfinite_state"
-        if st.safety_mode != SAFETY_MODE_NORMAL:
+        if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
-        self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
         if self.measured_power_w > float(np.sum(self.p_plus)) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
