@@ -168,10 +168,10 @@ class Config:
             )
         if not t.t_min_j < t.t_max_j:
             raise ConfigError(f"tank.t_min_j must be below tank.t_max_j, got {t.t_min_j}, {t.t_max_j}")
-        if not t.t_min_j <= t.initial_j <= t.t_max_j:
+        if not t.t_min_j < t.initial_j <= t.t_max_j:  # a tank that starts at T- could never inject
             raise ConfigError(
-                f"tank.initial_j must lie in [tank.t_min_j, tank.t_max_j] = "
-                f"[{t.t_min_j}, {t.t_max_j}], got {t.initial_j}"
+                f"tank.initial_j must lie in (tank.t_min_j, tank.t_max_j] = "
+                f"({t.t_min_j}, {t.t_max_j}], got {t.initial_j}"
             )
         s = self.supervisor
         if not s.heartbeat_timeout_ms <= s.hold_max_ms:
@@ -179,8 +179,18 @@ class Config:
                 "supervisor.hold_max_ms must be at least supervisor.heartbeat_timeout_ms, got "
                 f"{s.hold_max_ms} < {s.heartbeat_timeout_ms}"
             )
-        if any(lo > hi for lo, hi in zip(c.kp0, c.kp_max, strict=True)):
-            raise ConfigError("controller.kp0 must not exceed controller.kp_max on any axis")
+        over = [i for i, (lo, hi) in enumerate(zip(c.kp0, c.kp_max, strict=True)) if lo > hi]
+        if over:
+            i = over[0]
+            raise ConfigError(
+                f"controller.kp0 must not exceed controller.kp_max on any axis, got kp0[{i}] = "
+                f"{c.kp0[i]} > kp_max[{i}] = {c.kp_max[i]}"
+            )
+        if any(lo >= hi for lo, hi in zip(s.workspace_min, s.workspace_max, strict=True)):
+            raise ConfigError(
+                "supervisor.workspace_min must be below supervisor.workspace_max on every axis, got "
+                f"{list(s.workspace_min)} and {list(s.workspace_max)}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
