@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run test lint bench
+.PHONY: setup run test lint bench mutations
 
 $(BIN)/upaa: pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -22,3 +22,6 @@ test: setup
 
 bench: setup
 	$(BIN)/upaa bench
+
+mutations: setup  # remove each safety mechanism in a copy of the tree: the named tests must fail
+	$(BIN)/python tests/mutations.py

@@ -357,8 +357,9 @@ def test_reset_is_refused_while_an_input_is_still_stale():
 
 def test_reset_after_measured_power_waits_for_the_filter_to_see_the_robot_at_rest():
     run = Run()
-    while not run.step(st=power_state(10.0)).veto:
-        pass
+    for _ in range(int(10 * S.power_filter_s / DT)):  # bounded: the filter crosses 3.2 W within 10 ms
+        if run.step(st=power_state(10.0)).veto:
+            break
     assert run.sup.veto_reason == "measured_power"
     leaking = replace(power_state(10.0), safety_mode=SAFETY_MODE_PROTECTIVE_STOP)
     for _ in range(int(10 * S.power_filter_s / DT)):  # the fault persists while stopped
