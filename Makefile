@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run test lint bench compose
+.PHONY: setup run test lint bench compose mutations
 
 $(BIN)/upaa: pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -28,3 +28,6 @@ bench: setup
 compose: setup
 	$(BIN)/upaa secrets init --if-missing
 	UPAA_UID=$$(id -u) UPAA_GID=$$(id -g) docker compose up --build
+
+mutations: setup  # remove each safety mechanism in a copy of the tree: the named tests must fail
+	$(BIN)/python tests/mutations.py

@@ -80,6 +80,8 @@ class SupervisorCore:
         if inp.telemetry is not None:
             self._integrate(inp.telemetry)
         self._approve_p_plus(inp)
+        if inp.state is not None:
+            self._filter_power(inp.state)
         reason = self._check(inp) or self._grade_staleness(k, inp)
         blocker = (reason or self._still_failing(inp)) if self.vetoed else ""
         if reason and not self.vetoed:
@@ -138,11 +140,13 @@ class SupervisorCore:
         return "", 0.0
 
     def _still_failing(self, inp: SupervisorInputs) -> str:
-        """While vetoed: a check that still fails on a robot at rest refuses a reset. The state checks,
-        but for the protective stop the veto itself latched, and a silent F/T source."""
+        """While vetoed: the check that refuses a reset. A stale input, a silent F/T source, or a failing
+        state check; the robot's protective stop is the veto's own doing (ARMED waits for its release)."""
         if inp.telemetry is not None:
             self._ft_silent = inp.telemetry.ft_stale
-        reason = self._check_state(inp.state, vetoed=True) if inp.state is not None else ""
+        if inp.stale:
+            return "stale_" + sorted(inp.stale)[0]
+        reason = self._check_state(inp.state, own_stop=True) if inp.state is not None else ""
         return reason or ("stale_ft" if self._ft_silent else "")
 
     def _latch(self, k: int, reason: str) -> None:
@@ -225,14 +229,20 @@ class SupervisorCore:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         return ""
 
-    def _check_state(self, st: RobotState, vetoed: bool = False) -> str:
+    def _filter_power(self, st: RobotState) -> None:
+        """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
+        force, speed = st.actual_TCP_force[:3], st.actual_TCP_speed[:3]
+        if np.all(np.isfinite(force)) and np.all(np.isfinite(speed)):
+            self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
+
+    def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
+        """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
         force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
         if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
             return "nonfinite_state"
-        if st.safety_mode != SAFETY_MODE_NORMAL and not vetoed:  # vetoed: the veto's own stop
+        if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
-        self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
         if self.measured_power_w > float(np.sum(self.p_plus)) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
