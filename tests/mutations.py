@@ -53,7 +53,6 @@ MUTATIONS = (
             "tank_floor",
             "unknown_limits_seq",
             "valve",
-            "energy_mismatch",
             "nonfinite_state",
             "robot_protective_stop",
             "measured_power",
@@ -61,6 +60,17 @@ MUTATIONS = (
             "contact_force",
             "workspace",
         )
+    ),
+    Mutation(
+        "energy_mismatch (drawn)",
+        SUP,
+        "if abs(self._energy_gap_j) > s.energy_tolerance_j:",
+        "if False:",
+        SUP_TESTS,
+    ),
+    Mutation("energy_mismatch (a counter fell)", SUP, "if self._counter_fell or ", "if ", SUP_TESTS),
+    Mutation(
+        "energy_mismatch (offered)", SUP, " or self._offered_excess_j > s.energy_tolerance_j:", ":", SUP_TESTS
     ),
     Mutation("stale_* latch", SUP, 'return "stale_" + cause', "pass", SUP_TESTS),
     Mutation("reset refusal", SUP, "if not blocker:", "if True:", SUP_TESTS),

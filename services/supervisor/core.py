@@ -52,6 +52,9 @@ class SupervisorCore:
         self._consecutive = False  # this telemetry directly follows the previous one
         self._drawn_delta_j = 0.0  # energy the last telemetry says it drew
         self._energy_gap_j = 0.0  # expected minus reported drawn energy, summed over consecutive telemetry
+        self._offered_delta_j = 0.0  # energy the last telemetry says it offered the tank
+        self._offered_excess_j = 0.0  # offered beyond what its own numbers allow, summed (never below 0)
+        self._counter_fell = False  # the last telemetry's cumulative drawn_j or stored_j fell
         self._ft_silent = False  # the newest telemetry reports the F/T source silent
         self.reset_refused = ""  # the check that refused the last reset, "" when it was granted
         self._floor_breach = False
@@ -89,7 +92,7 @@ class SupervisorCore:
         elif inp.reset and self.vetoed:
             self.reset_refused = blocker
             if not blocker:
-                self.veto_reason, self._energy_gap_j = "", 0.0
+                self.veto_reason, self._energy_gap_j, self._offered_excess_j = "", 0.0, 0.0
                 self._arm(self.cfg.ft.tare_ticks)
         self._advance_lifecycle(inp)
         limits = Limits(
@@ -167,10 +170,12 @@ class SupervisorCore:
 
     def _integrate(self, tel: Telemetry) -> None:
         """Tank (14)-(20) from the cumulative energies: a lost message loses nothing."""
-        flows = tank.TankFlows(tel.drawn_j - self._drawn_j, tel.stored_j - self._stored_j)
+        drawn_j, offered_j = tel.drawn_j - self._drawn_j, tel.stored_j - self._stored_j
+        self._counter_fell = drawn_j < 0.0 or offered_j < 0.0  # both are cumulative: they never fall
+        flows = tank.TankFlows(max(drawn_j, 0.0), max(offered_j, 0.0))  # a falling counter refills nothing
         self._drawn_j, self._stored_j = tel.drawn_j, tel.stored_j
         self._consecutive, self._last_tel_seq = tel.seq == self._last_tel_seq + 1, tel.seq
-        self._drawn_delta_j = flows.drawn_j
+        self._drawn_delta_j, self._offered_delta_j = flows.drawn_j, flows.offered_j
         floor_j = self.cfg.tank.t_min_j - self.cfg.supervisor.energy_tolerance_j
         self._floor_breach = self.tank_energy_j - flows.drawn_j < floor_j
         step = tank.apply_flows(self.tank_energy_j, flows, self.cfg.tank)
@@ -227,6 +232,17 @@ class SupervisorCore:
         )
         if abs(self._energy_gap_j) > s.energy_tolerance_j:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
+        # eq. (20) with phi <= 1: it may offer at most dt (eta d + braking power); an excess, summed
+        # while consecutive (an honest tick only lowers it), would refill the tank from nothing
+        offered_max_j = self.dt * (
+            self.cfg.controller.eta * tel.d - float(np.sum(applied, where=applied < 0.0))
+        )
+        excess_j = (
+            self._offered_excess_j + self._offered_delta_j - offered_max_j if self._consecutive else 0.0
+        )
+        self._offered_excess_j = max(excess_j, 0.0)
+        if self._counter_fell or self._offered_excess_j > s.energy_tolerance_j:
+            return "energy_mismatch"
         return ""
 
     def _filter_power(self, st: RobotState) -> None:

@@ -147,9 +147,13 @@ def test_energy_mismatch_vetoes_a_draw_that_disagrees_with_the_power_applied(sig
     inside, outside = Run(), Run()
     for run in (inside, outside):
         assert_clear(run.draw(0.3))  # the first telemetry: nothing to compare with yet
-    assert_clear(inside.draw(0.3, extra_j=sign * (S.energy_tolerance_j - margin_j)))
+    # over two ticks, so that an under-report stays within the tick's own draw (dt * 0.3 W = 0.6 mJ):
+    # the gap is summed over consecutive telemetry
+    for _ in range(2):
+        assert_clear(inside.draw(0.3, extra_j=sign * (S.energy_tolerance_j - margin_j) / 2))
+    assert_clear(outside.draw(0.3, extra_j=sign * (S.energy_tolerance_j + margin_j) / 2))
     assert_veto(
-        outside, outside.draw(0.3, extra_j=sign * (S.energy_tolerance_j + margin_j)), "energy_mismatch"
+        outside, outside.draw(0.3, extra_j=sign * (S.energy_tolerance_j + margin_j) / 2), "energy_mismatch"
     )
 
 
@@ -160,6 +164,46 @@ def test_energy_is_compared_only_across_consecutive_telemetry():
     lim = run.draw(0.3, extra_j=5 * S.energy_tolerance_j, seq=run.k + 1)  # seq k skipped
     assert_clear(lim)
     assert lim.tank_energy_j == pytest.approx(CFG.tank.initial_j - run.drawn_j, abs=1e-12)
+
+
+@pytest.mark.parametrize("counter", ["drawn_j", "stored_j"])
+def test_a_cumulative_energy_that_falls_vetoes_and_refills_nothing(counter):
+    """Both energies are cumulative: one that falls would hand the tank back energy it never had."""
+    control, faulty = Run(), Run()
+    for run in (control, faulty):
+        assert_clear(run.draw(0.3))
+        assert_clear(run.draw(0.3))
+    tank_j = faulty.sup.tank_energy_j
+    assert_clear(control.draw(0.3))  # the control: the same tick with its counters growing
+    tel = telemetry(faulty.k, faulty.k - 1, faulty.drawn_j + DT * 0.3, 0.3)
+    lim = faulty.step(replace(tel, **{counter: getattr(tel, counter) - 1.0}))
+    assert_veto(faulty, lim, "energy_mismatch")
+    assert lim.tank_energy_j <= tank_j
+
+
+def braking(run: Run, ticks: int, extra_j: float) -> list[Limits]:
+    """Telemetry that brakes at 0.3 W on one axis and offers the tank dt * 0.3 J a tick (phi = 1,
+    eta = 0 as shipped: exactly what eq. (20) allows) plus extra_j it had no power for."""
+    out, stored_j = [], 0.0
+    for _ in range(ticks):
+        stored_j += DT * 0.3 + extra_j
+        out.append(run.step(replace(telemetry(run.k, run.k - 1, run.drawn_j, -0.3), stored_j=stored_j)))
+        if out[-1].veto:
+            break
+    return out
+
+
+def test_offering_the_tank_more_than_the_braking_power_vetoes_once_the_excess_adds_up():
+    assert CFG.controller.eta == 0.0  # the shipped eta: only braking may offer energy
+    inside, outside = Run(), Run()
+    start_j = CFG.tank.initial_j
+    lims = braking(inside, 200, 0.0)  # 0.12 J offered honestly: no veto, and the tank takes it
+    assert all(not lim.veto for lim in lims)
+    assert lims[-1].tank_energy_j == pytest.approx(start_j + 200 * DT * 0.3, rel=1e-9)
+    extra_j = 0.3 * S.energy_tolerance_j  # far below the per-tick tolerance, but it adds up
+    lims = braking(outside, 200, extra_j)
+    n = math.floor(S.energy_tolerance_j / extra_j) + 1  # the first tick whose summed excess is over
+    assert len(lims) in (n, n + 1) and lims[-1].veto_reason == "energy_mismatch", (len(lims), n)
 
 
 def test_telemetry_checks_wait_for_running_telemetry():
