@@ -15,8 +15,9 @@ from upaa.common.wire.messages import Lifecycle, RobotState
 from upaa.services.runs.distributed import System
 
 POINTMASS = ['robot.env="pointmass"']
-LONG = [*POINTMASS, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10.0, 1.5]", "tank.initial_j=100",
-        "tank.t_max_j=200"]  # fmt: skip
+# Under way for 2 minutes inside the shipped workspace and tank: the 1.57 m push, then back and forth
+# (60 s of it leaves 6.6 J of the 25 J tank in process; the box is pushed once, the way back is free)
+LONG = [*POINTMASS, "task.back_and_forth=true", "task.duration_s=120"]
 STOPPED = 1e-3  # [m/s]: "stopped" is a TCP speed below 1 mm/s
 
 
