@@ -126,7 +126,7 @@ def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
 
 def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears():
     """robot.nonfinite_state@2+2 in realtime: a reset at ~2.5 s is refused, one after 4 s is granted."""
-    sets = [*BASE, "task.distance=3.0", "supervisor.workspace_max=[1.6, 10, 1.5]"]
+    sets = [*BASE, "task.back_and_forth=true", "task.duration_s=60"]  # under way well past the reset
     c = load_config(overrides=[*sets, 'scenario.faults=["robot.nonfinite_state@2+2"]'], controller="upaa")
     with System(c, "realtime") as system:
         ep, rid = system.endpoint, c.robot.id
