@@ -11,7 +11,7 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from upaa.common import faults as fault_catalogue
 
@@ -36,6 +36,30 @@ def choice(default: str, *choices: str) -> Any:
     return field(default=default, metadata={"choices": (default, *choices)})
 
 
+class FrictionPatch(NamedTuple):
+    """A stretch of table with its own Coulomb mu, in box-centre travel along the push from its start."""
+
+    start_m: float
+    end_m: float
+    mu: float
+
+
+class MassStep(NamedTuple):
+    """At sim time time_s the box gains added_kg (a load put on it; negative: taken off)."""
+
+    time_s: float
+    added_kg: float
+
+
+BOX_MASS_RANGE = (0.05, 50.0)  # [kg], also for the box mass after every step
+MU_RANGE = (0.0, 1.5)  # Coulomb mu, the box on the table or on a patch
+
+
+def rows(kind: type[NamedTuple], *ranges: tuple[float, float]) -> Any:
+    """A list of rows, each a list of numbers named and bounded as kind's fields (e.g. [[0.5, 1, 0.6]])."""
+    return field(default=(), metadata={"rows": (kind, ranges)})
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     id: str = "r0"
@@ -55,8 +79,11 @@ class RobotConfig:
 @dataclass(frozen=True)
 class ScenarioConfig:
     name: str = choice("pushing", "hrc")
-    box_mass: float = num(0.05, 50.0, 2.0)  # [kg] (Sec. VI-A)
-    box_friction: float = num(0.0, 1.5, 0.3)  # Coulomb mu box-table (Sec. VI-A)
+    box_mass: float = num(*BOX_MASS_RANGE, 2.0)  # [kg] (Sec. VI-A)
+    box_friction: float = num(*MU_RANGE, 0.3)  # Coulomb mu box-table (Sec. VI-A)
+    # time-varying scenarios: (start_m, end_m, mu) along the push, and (time_s, added_kg)
+    friction_patches: tuple = rows(FrictionPatch, (0.0, 20.0), (0.0, 20.0), MU_RANGE)
+    mass_steps: tuple = rows(MassStep, (0.0, 3600.0), (-BOX_MASS_RANGE[1], BOX_MASS_RANGE[1]))
     box_size_m: float = num(0.05, 1.0, 0.2)
     tool_box_friction: float = num(0.0, 1.5, 0.0)  # frictionless pusher face
     initial_gap_m: float = num(0.0, 0.5, 0.0)  # tool face to box face at start
@@ -193,6 +220,7 @@ class Config:
                 "supervisor.workspace_min must be below supervisor.workspace_max on every axis, got "
                 f"{list(s.workspace_min)} and {list(s.workspace_max)}"
             )
+        _check_varying(self.scenario, self.task)
         if self.ft.source != "can" and fault_catalogue.schedule(self.scenario.faults, "ft.silent"):
             raise ConfigError('scenario.faults: ft.silent needs the CAN F/T sensor (ft.source = "can")')
 
@@ -211,6 +239,32 @@ CONTROLLER_PRESETS: dict[str, dict[str, Any]] = {
     "vaa": {"adaptation": "eq6", "adapt_p_plus": False},  # ref. [19]
     "upaa": {"adaptation": "eq23", "adapt_p_plus": True},
 }
+
+
+def _check_varying(s: ScenarioConfig, task: TaskConfig) -> None:
+    """Patches in order, apart, on the table the push covers; the box mass in range after every step."""
+    key = "scenario.friction_patches"
+    for i, p in enumerate(s.friction_patches):
+        if not 0.0 <= p.start_m < p.end_m <= task.distance:
+            raise ConfigError(
+                f"{key}[{i}] must satisfy 0 <= start_m < end_m <= task.distance = {task.distance} "
+                f"(the table the push covers), got start_m {p.start_m}, end_m {p.end_m}"
+            )
+        if i and p.start_m < s.friction_patches[i - 1].end_m:
+            raise ConfigError(
+                f"{key}[{i}] overlaps {key}[{i - 1}]: patches must be in order and apart, got start_m "
+                f"{p.start_m} < end_m {s.friction_patches[i - 1].end_m}"
+            )
+    key, mass, lo, hi = "scenario.mass_steps", s.box_mass, *BOX_MASS_RANGE
+    for i, m in enumerate(s.mass_steps):
+        if i and m.time_s <= s.mass_steps[i - 1].time_s:
+            raise ConfigError(f"{key}[{i}].time_s must come after {key}[{i - 1}].time_s, got {m.time_s}")
+        mass += m.added_kg
+        if not lo <= mass <= hi:
+            raise ConfigError(
+                f"{key}[{i}] takes the box mass to {mass:g} kg; scenario.box_mass plus the steps so far "
+                f"must stay in [{lo}, {hi}]"
+            )
 
 
 def _toml_value(value: Any) -> str:
@@ -252,6 +306,8 @@ def _check_field(key: str, f: dataclasses.Field, value: Any) -> Any:
     meta, default = f.metadata, f.default
     if "faults" in meta:
         return _check_faults(key, value)
+    if "rows" in meta:
+        return _check_rows(key, value, *meta["rows"])
     if "choices" in meta:
         if value not in meta["choices"]:
             raise ConfigError(f"{key} must be one of {list(meta['choices'])}, got {value!r}")
@@ -286,6 +342,24 @@ def _check_faults(key: str, value: Any) -> tuple[str, ...]:
         except ValueError as exc:
             raise ConfigError(f"{key}: {exc}") from None
     return tuple(value)
+
+
+def _check_rows(key: str, value: Any, kind: type[NamedTuple], ranges: Sequence[tuple[float, float]]) -> tuple:
+    """A list of rows of len(ranges) numbers each, the i-th in ranges[i], as a tuple of kind."""
+    names = list(kind._fields)
+    if not isinstance(value, list | tuple) or not all(
+        isinstance(r, list | tuple) and len(r) == len(names) for r in value
+    ):
+        raise ConfigError(f"{key} must be a list of [{', '.join(names)}] rows, got {value!r}")
+    return tuple(
+        kind(
+            *(
+                _check_number(f"{key}[{i}].{n}", v, *rng, float)
+                for n, v, rng in zip(names, row, ranges, strict=True)
+            )
+        )
+        for i, row in enumerate(value)
+    )
 
 
 def with_faults(cfg: Config, specs: Sequence[str]) -> Config:

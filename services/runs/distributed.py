@@ -209,7 +209,9 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
         series.record(tel, lim, state, box)
         digests.append(hashlib.sha256(raw).hexdigest()[:16])
     data = series.data()
-    summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
+    summary = summarize(
+        data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s, cfg.scenario
+    )
     summary.update(extra)
     return RunResult(summary, data, tuple(digests))
 

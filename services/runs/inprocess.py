@@ -112,7 +112,9 @@ def run_inprocess(
         if cores.controller.tau >= duration_s or (vetoes and k >= vetoes[0][0] + after_ticks):
             break
     data = series.data()
-    summary = summarize(data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s)
+    summary = summarize(
+        data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s, cfg.scenario
+    )
     first_veto = cores.supervisor.vetoes[0] if cores.supervisor.vetoes else (-1, "")
     summary["vetoed"] = summary["vetoed"] or first_veto[0] >= 0  # the veto tick ends the run
     summary["veto_tick"], summary["veto_reason"] = first_veto

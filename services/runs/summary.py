@@ -8,13 +8,23 @@ from typing import Any
 
 import numpy as np
 
+from upaa.common.config import ScenarioConfig
+from upaa.services.runs.changes import changes, follow
+
 LAST_WINDOW_S = 2.0
 
 
 def summarize(
-    data: dict[str, np.ndarray], axis: int, controller: str, scenario: str, dt: float
+    data: dict[str, np.ndarray],
+    axis: int,
+    controller: str,
+    scenario: str,
+    dt: float,
+    varying: ScenarioConfig | None = None,
 ) -> dict[str, Any]:
-    """Every contract field (docs/architecture.md, "The run summary"); per-axis ones are the push axis'."""
+    """Every contract field (docs/architecture.md, "The run summary"); per-axis ones are the push axis'.
+
+    varying: the scenario whose friction patches and mass steps are the run's changes (none without)."""
     run = data["running"] > 0.5
     if not np.any(run):
         raise ValueError("the run never reached RUNNING: nothing to summarize")
@@ -22,6 +32,7 @@ def summarize(
     eps = np.abs(data["eps"][run, axis])
     last = run & (t >= t[run][-1] - LAST_WINDOW_S)
     box = data["box"][:, axis]
+    followed = follow(data, changes(data, varying, axis), axis, dt) if varying is not None else []
     return {
         "controller": controller,
         "scenario": scenario,
@@ -41,6 +52,8 @@ def summarize(
         "final_tracking_error_m": float(np.linalg.norm(data["x_err"][-1])),
         "tank_min_j": float(np.min(data["tank_energy_j"])),
         "vetoed": bool(np.any(data["vetoed"] > 0.5)),
+        "p_plus_settle_s": [f.p_plus_settle_s for f in followed],
+        "changes": [f._asdict() for f in followed],
     }
 
 

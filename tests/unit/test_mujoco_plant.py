@@ -154,3 +154,27 @@ def test_sensor_noise_is_seeded():
     assert np.abs(fa[:, 3:]).max() < 1e-6  # torques carry neither
     a.reset()
     assert np.array_equal(a.step(np.zeros(6), DT, 0.0).tcp_force, fa[1])  # reset re-seeds
+
+
+def test_a_friction_patch_and_a_mass_step_are_felt_by_the_sensor():
+    """The patch is its own table geom and contact pair; the step changes the box body's mass.
+
+    Away from the patch edges the pushing force reads mu m g within 5 % (as the Coulomb test above);
+    fully on the patch MuJoCo's soft box-box contact reads 0.55-0.58 of mu = 0.6 here, so 10 %."""
+    from upaa.common.config import FrictionPatch, MassStep
+
+    cfg = make_cfg(friction_patches=(FrictionPatch(0.3, 0.6, 0.6),), mass_steps=(MassStep(7.5, 2.0),))
+    plant, log = push(cfg, seconds=9.0)
+    t, fy = log[:, 0], log[:, 1]
+
+    def mu_m(a, b):  # mean friction force over [a, b) s, over g [kg]
+        return -fy[(t >= a) & (t < b)].mean() / G
+
+    assert mu_m(0.5, 1.5) == pytest.approx(0.3 * 2.0, rel=0.05)  # footprint [-0.05, 0.15]: off the patch
+    assert mu_m(4.0, 5.0) == pytest.approx(0.6 * 2.0, rel=0.10)  # footprint [0.3, 0.5]: on it
+    assert mu_m(7.0, 7.5) == pytest.approx(0.3 * 2.0, rel=0.05)  # footprint [0.65, 0.85]: past it
+    assert mu_m(8.0, 9.0) == pytest.approx(0.3 * 4.0, rel=0.05)  # +2 kg
+    box = plant.model.body("box").id
+    assert plant.model.body_mass[box] == 4.0
+    plant.reset()
+    assert plant.model.body_mass[box] == 2.0  # a reset puts the load off again

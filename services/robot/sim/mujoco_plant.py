@@ -13,6 +13,7 @@ from upaa.common.model import ur10e
 from upaa.services.robot.sim import scene
 from upaa.services.robot.sim.human import human_force
 from upaa.services.robot.sim.plant import PlantReading
+from upaa.services.robot.sim.varying import mass_edges
 
 # Anti-windup: the integrated position reference may lead q by at most this much [rad]. Normal
 # tracking errors are ~1e-4 rad; the window only matters once a joint saturates its torque.
@@ -37,6 +38,11 @@ class MujocoUr10ePlant:
     1e-5 rad/s in steady state (a UR is as stiff in speedj), while the box's motion and the
     contact forces come from MuJoCo's contact solver. Readings are taken after one mj_forward
     at the new state, so sensors, sites and q agree; dt is rounded up to whole sub-steps.
+
+    Friction patches are stretches of the table with their own geom and contact pair (scene.py).
+    A mass step changes the box body's mass and inertia in the model, as a load fixed on it, and
+    mj_setConst recomputes what MuJoCo derives from them (dof_M0, body/dof_invweight0, which scale
+    the contact solver's regularisation); the box keeps its velocity.
     """
 
     n_joints = 6
@@ -67,6 +73,9 @@ class MujocoUr10ePlant:
         self._vel = np.zeros(6)
         self._inv_qd_max = 1.0 / self.qd_max
         self._views()
+        self._mass_edges = mass_edges(cfg.scenario.mass_steps, cfg.scenario.box_mass)
+        self._next_mass = 0
+        self._scratch = mujoco.MjData(m) if self._mass_edges else None  # mj_setConst's workspace
         self.rng = np.random.default_rng(cfg.scenario.seed)
         global _latest
         _latest = weakref.ref(self)
@@ -89,6 +98,9 @@ class MujocoUr10ePlant:
 
     def reset(self) -> PlantReading:
         m, d = self.model, self.data
+        if self._next_mass:
+            self._set_box_mass(self.cfg.scenario.box_mass)
+            self._next_mass = 0
         mujoco.mj_resetData(m, d)
         d.qpos[:6] = self.layout.home_q
         d.qpos[6:9] = self.layout.box_start
@@ -101,6 +113,9 @@ class MujocoUr10ePlant:
     def step(self, qd_target: np.ndarray, dt: float, t: float) -> PlantReading:
         """ceil(dt / physics_substep_s) sub-steps holding qd_target (scaled into qd_max)."""
         m, d = self.model, self.data
+        while self._next_mass < len(self._mass_edges) and self._mass_edges[self._next_mass][0] <= t:
+            self._set_box_mass(self._mass_edges[self._next_mass][2])
+            self._next_mass += 1
         qd = np.asarray(qd_target, dtype=float)
         ratio = float((np.abs(qd) * self._inv_qd_max).max())
         if ratio > 1.0:
@@ -120,6 +135,13 @@ class MujocoUr10ePlant:
             d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
         mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
         return self._read()
+
+    def _set_box_mass(self, mass_kg: float) -> None:
+        """The box body's mass and its solid-cube inertia, then MuJoCo's derived constants again."""
+        size = self.cfg.scenario.box_size_m
+        self.model.body_mass[self._box] = mass_kg
+        self.model.body_inertia[self._box] = mass_kg * size * size / 6
+        mujoco.mj_setConst(self.model, self._scratch)
 
     def tool_wrench(self) -> np.ndarray:
         """World-on-tool wrench at the flange, base frame, tool weight removed (noise-free).

@@ -7,6 +7,7 @@ import numpy as np
 from upaa.common.config import Config
 from upaa.services.robot.sim.human import human_force
 from upaa.services.robot.sim.plant import PlantReading
+from upaa.services.robot.sim.varying import friction_under, mass_at
 
 G = 9.81  # [m/s^2]
 HOME = np.array([0.6, -0.8, 0.1])  # tool start [m], the same region the UR10e push uses
@@ -18,7 +19,9 @@ class PointmassPlant:
 
     The box slides along task.axis with Coulomb friction (stick when the net force is below
     mu m g) and rigid, inelastic, frictionless contact with the tool face: the contact impulse
-    is whatever keeps the box from passing through the tool, and never pulls.
+    is whatever keeps the box from passing through the tool, and never pulls. mu is the mean under
+    the box's footprint (scenario.friction_patches) and m follows scenario.mass_steps; a step keeps
+    the box's velocity, as MuJoCo's body_mass change does (sim/varying.py).
     """
 
     n_joints = 3
@@ -34,14 +37,14 @@ class PointmassPlant:
         s = self.cfg.scenario
         self.q = HOME.copy()
         self.qd = np.zeros(3)
-        self.box_face = HOME[self.axis] + s.initial_gap_m  # the face the tool pushes [m]
+        self.box_face = self.face_0 = HOME[self.axis] + s.initial_gap_m  # the face the tool pushes [m]
         self.box_v = 0.0
         self.contact_n = 0.0
         return self._reading()
 
     def step(self, qd_target: np.ndarray, dt: float, t: float) -> PlantReading:
         s, a = self.cfg.scenario, self.axis
-        m, mu = s.box_mass, s.box_friction
+        m, mu = mass_at(t, s), friction_under(self.box_face - self.face_0, s)
         v = self.box_v - dt * human_force(t, s) / m  # the person pushes against +axis
         v = np.sign(v) * max(abs(v) - mu * G * dt, 0.0)  # Coulomb: stick below mu m g
         self.qd = np.asarray(qd_target, dtype=float).copy()

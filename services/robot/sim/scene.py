@@ -49,6 +49,50 @@ def layout(cfg: Config) -> Layout:
     return Layout(q, tcp, box, float(top))
 
 
+def table_segments(cfg: Config) -> list[tuple[float, float, float]]:
+    """(y_lo, y_hi, mu) tiling the table along the push (+Y) at scenario.friction_patches [m]."""
+    sc, y0 = cfg.scenario, layout(cfg).box_start[1]  # patches are in box-centre travel from its start
+    edges, y = [], -TABLE_HALF[1]
+    for p in sc.friction_patches:
+        lo, hi = y0 + p.start_m, y0 + p.end_m
+        if hi > TABLE_HALF[1]:
+            raise ValueError(f"friction patch {tuple(p)} ends at y = {hi:.3f} m, beyond the table's end")
+        edges += [(y, lo, sc.box_friction), (lo, hi, p.mu)]
+        y = hi
+    edges.append((y, TABLE_HALF[1], sc.box_friction))
+    return [e for e in edges if e[1] - e[0] > 1e-9]
+
+
+def table_top_geoms(cfg: Config) -> tuple[str, str]:
+    """The surface the box slides on, and its contact pairs with the box.
+
+    One plane of mu box_friction; with friction patches, thin boxes instead, one per stretch of
+    table with its own mu, each in its own contact pair with the box, their tops at the table top.
+    """
+    lay, x = layout(cfg), layout(cfg).box_start[0]
+    mu, ztop = cfg.scenario.box_friction, lay.table_top_z
+    if not cfg.scenario.friction_patches:
+        geom = (
+            f'<geom name="table" type="plane" size="{ur10e.fmt(TABLE_HALF[:2])} 0.1" '
+            f'pos="{ur10e.fmt((x, 0.0, ztop))}" friction="{mu:.10g} 0.005 0.0001" rgba="0.55 0.45 0.35 1"/>'
+        )
+        return geom, pair("box_table", "table", mu)  # fmt: skip
+    geoms, pairs = [], []
+    for k, (lo, hi, m) in enumerate(table_segments(cfg)):
+        half = (TABLE_HALF[0], (hi - lo) / 2, 0.005)
+        rgba = "0.55 0.45 0.35 1" if m == mu else f"{0.35 + 0.2 * (m < mu):.2f} 0.25 0.2 1"
+        pos = ur10e.fmt((x, (lo + hi) / 2, ztop - half[2]))
+        geoms.append(f'<geom name="table_{k}" type="box" size="{ur10e.fmt(half)}" pos="{pos}" '
+                     f'friction="{m:.10g} 0.005 0.0001" rgba="{rgba}"/>')  # fmt: skip
+        pairs.append(pair(f"box_table_{k}", f"table_{k}", m))
+    return "\n".join(geoms), "\n".join(pairs)
+
+
+def pair(name: str, table: str, mu: float) -> str:
+    friction = f"{mu:.10g} {mu:.10g} 0.005 0.0001 0.0001"
+    return f'<pair name="{name}" geom1="box" geom2="{table}" condim="3" friction="{friction}"/>'
+
+
 def mjcf(cfg: Config) -> str:
     """The whole scene: arm + pusher, table, free box; only the explicit pairs below collide."""
     sc, lay = cfg.scenario, layout(cfg)
@@ -56,7 +100,7 @@ def mjcf(cfg: Config) -> str:
     h = s / 2
     box_i = sc.box_mass * s * s / 6  # solid cube
     table_c = (lay.box_start[0], 0.0, lay.table_top_z - TABLE_HALF[2])
-    table_top = (lay.box_start[0], 0.0, lay.table_top_z)  # the plane the box slides on
+    top, top_pairs = table_top_geoms(cfg)
     tool_condim = 3 if mt > 0 else 1
     actuators = []
     for k, name in enumerate(JOINT_NAMES):
@@ -75,8 +119,7 @@ def mjcf(cfg: Config) -> str:
 {ur10e.arm_body()}
 <geom class="vis" name="table_body" type="box" size="{ur10e.fmt(TABLE_HALF)}" pos="{ur10e.fmt(table_c)}"
  rgba="0.5 0.4 0.3 1"/>
-<geom name="table" type="plane" size="{ur10e.fmt(TABLE_HALF[:2])} 0.1" pos="{ur10e.fmt(table_top)}"
- friction="{mu:.10g} 0.005 0.0001" rgba="0.55 0.45 0.35 1"/>
+{top}
 <body name="box" pos="{ur10e.fmt(lay.box_start)}">
 <freejoint name="box_free"/>
 <inertial pos="0 0 0" mass="{sc.box_mass:.10g}" diaginertia="{ur10e.fmt([box_i] * 3)}"/>
@@ -85,8 +128,7 @@ def mjcf(cfg: Config) -> str:
 </body>
 </worldbody>
 <contact>
-<pair name="box_table" geom1="box" geom2="table" condim="3"
- friction="{mu:.10g} {mu:.10g} 0.005 0.0001 0.0001"/>
+{top_pairs}
 <pair name="tool_box" geom1="paddle" geom2="box" condim="{tool_condim}"
  friction="{mt:.10g} {mt:.10g} 0.005 0.0001 0.0001"/>
 </contact>
