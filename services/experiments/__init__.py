@@ -1,4 +1,4 @@
-"""The paper's experiments (Sec. VI): pushing comparison, human interference and the p_plus sweep."""
+"""The paper's experiments (Sec. VI): pushing, human interference, the p_plus sweep and a varying task."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-NAMES = ("pushing", "hrc", "sweep")
+NAMES = ("pushing", "hrc", "sweep", "varying")
 
 
 def run_experiment(args: argparse.Namespace) -> int:

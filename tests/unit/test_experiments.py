@@ -1,4 +1,4 @@
-"""`upaa experiment pushing|hrc|sweep` on shortened point-mass scenarios: files, fields, figures, manifest."""
+"""`upaa experiment pushing|hrc|sweep|varying` on shortened point-mass runs: files, fields, figures."""
 
 import json
 
@@ -129,3 +129,29 @@ def test_interrupt_keeps_finished_runs(tmp_path, monkeypatch):
     m = json.loads((out / "manifest.json").read_text())
     assert m["status"] == "interrupted" and list(m["runs"]) == ["standard"]
     assert (out / "standard.json").exists() and (out / "standard.npz").exists()
+
+
+def test_varying(tmp_path, figures):
+    out = tmp_path / "varying"
+    argv = ["experiment", "varying", "--out", str(out), *PM, "--set", "task.distance=1.0",
+            "--set", "task.speed=0.1"]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((out / "varying.json").read_text())
+    assert report["sets"][-2:] == [
+        "scenario.friction_patches=[[0.25, 0.5, 0.6]]",
+        "scenario.mass_steps=[[7.5, 2.0]]",
+    ]
+    upaa = report["changes"]["upaa"]
+    assert [c["kind"] for c in upaa] == ["patch_start", "patch_end", "mass_step"]
+    assert {"p_plus_settle_s", "p_plus_overshoot_pct", "mean_gamma_settled", "peak_requested_power_w"} <= set(
+        upaa[0]
+    )
+    assert set(report["targets"]) == {"upaa", "upaa_literal"}
+    targets = {"p_plus_within_20pct_in_10s", "p_plus_never_above_p_max", "gamma_back_to_0_9_in_10s",
+               "p_plus_down_after_the_patch"}  # fmt: skip
+    assert set(report["targets"]["upaa"]) == targets
+    table = (out / "varying.md").read_text()
+    assert "| upaa | mass_step | 2 -> 4 kg |" in table and "| upaa_literal |" in table
+    check_figures(out, figures, ["varying.png"])
+    assert (out / "varying.png").stat().st_size < 1_000_000
+    check_manifest(out, ["standard", "vaa", "upaa", "upaa_literal"])
