@@ -18,7 +18,7 @@ from upaa.services.runs.changes import GAMMA_MIN, TOLERANCE
 
 # 60 s on both plants: the UR10e reaches along a 1.75 m line (scene.py), so the push is slow.
 PATH = ["task.distance=1.5", "task.speed=0.025", "tank.initial_j=400", "tank.t_max_j=500"]
-TARGET_S = 10.0  # issue 18, item 3: p_plus within 20 % and gamma >= 0.9 within 10 s of each change
+TARGET_S = 10.0  # p_plus within 20 % and gamma >= 0.9 within 10 s of each change (docs/results.md, 5.)
 RUNS = {  # run name: (controller preset, p_plus_law)
     "standard": ("standard", "headroom"),
     "vaa": ("vaa", "headroom"),

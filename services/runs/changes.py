@@ -10,7 +10,7 @@ import numpy as np
 from upaa.common.config import ScenarioConfig
 from upaa.services.robot.sim.varying import mass_edges, patch_edges
 
-TOLERANCE = 0.2  # p_plus within 20 % of the new applied power (issue 18)
+TOLERANCE = 0.2  # p_plus within 20 % of the new applied power (docs/results.md, 5.)
 GAMMA_MIN = 0.9
 REFERENCE_S = 2.0  # the new applied power: its mean over the last 2 s before the next change
 GAMMA_AFTER_S = 5.0  # mean gamma over the 5 s after p_plus has settled
@@ -74,7 +74,7 @@ def _trailing_mean(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def follow(data: Mapping[str, np.ndarray], found: Sequence[Change], axis: int, dt: float) -> list[Followed]:
-    """The figures of issue 18, item 2, per change, over the RUNNING ticks up to the next change."""
+    """The figures of docs/results.md, 5., per change, over the RUNNING ticks up to the next change."""
     run = data["running"] > 0.5
     t, p_plus, gamma = data["t"][run], data["p_plus"][run, axis], data["gamma"][run, axis]
     applied, p = data["applied_power_w"][run], data["p"][run, axis]
