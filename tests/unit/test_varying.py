@@ -1,4 +1,4 @@
-"""Time-varying scenarios: config, the shared law, both plants, the closed loop and the summary"""
+"""Time-varying scenarios: config, the shared law, both plants, the closed loop and the summary."""
 
 import json
 
