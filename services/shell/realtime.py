@@ -18,6 +18,9 @@ log = logging.getLogger("upaa.realtime")
 PRIORITY = {"robot": 30, "controller": 30, "supervisor": 30, "estimator": 10, "router": 30}
 DEFAULT_PRIORITY = 10
 _PR_SET_TIMERSLACK = 29  # prctl(2)
+# Where SCHED_FIFO is refused (a container without an rtprio limit, or with no real-time CPU time in its
+# cgroup): the process runs on, under the ordinary scheduler, and says so.
+UNPRIORITISED = "unprioritised (SCHED_FIFO not permitted: no rtprio limit or real-time CPU time here)"
 
 
 class Samples:
@@ -195,8 +198,7 @@ def tune_process(service: str = "", realtime: bool = True, *, cpus: str | None =
             with contextlib.suppress(PermissionError, OSError, AttributeError):
                 os.sched_setscheduler(tid, os.SCHED_FIFO, param)
                 ok += 1
-        if ok:
-            done.append(f"SCHED_FIFO {param.sched_priority} on {ok} threads")
+        done.append(f"SCHED_FIFO {param.sched_priority} on {ok} threads" if ok else UNPRIORITISED)
     latency = os.environ.get("UPAA_RT_CPU_LATENCY_US", "off")  # opt-in, e.g. "0" (see hold_cpu_latency)
     if latency != "off" and want != "0" and hold_cpu_latency(int(latency)):
         done.append(f"cpu idle latency <= {int(latency)} us")
@@ -211,5 +213,5 @@ def tune_process(service: str = "", realtime: bool = True, *, cpus: str | None =
                 os.sched_setaffinity(tid, chosen)
             done.append(f"cpus {sorted(chosen)}")
     summary = ", ".join(done) or "no real-time settings permitted"
-    log.info("%s: %s", service or "process", summary)
+    (log.warning if UNPRIORITISED in done else log.info)("%s: %s", service or "process", summary)
     return summary
