@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import os
 from collections.abc import Sequence
 
 from upaa.common import faults
 from upaa.common.config import Config, load_config, with_faults
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+# The router's address from the environment, for the processes of one system and the tools (docker
+# compose sets it: tcp/router:7447 on its network, tcp/127.0.0.1:PORT on the host's). Unset: DEFAULT_ROUTER.
+ROUTER_ENV = "UPAA_ROUTER"
 ENVS = ("mujoco", "pointmass")  # robot.env values a run can simulate
 SCENARIOS = ("pushing", "hrc")
+
+
+def default_router() -> str:
+    """The router endpoint a process joins (or the router listens on) by default: $UPAA_ROUTER, else
+    DEFAULT_ROUTER."""
+    return os.environ.get(ROUTER_ENV) or DEFAULT_ROUTER
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
@@ -53,5 +63,6 @@ def scenario_sets(args: argparse.Namespace) -> list[str]:
 
 def add_router_args(p: argparse.ArgumentParser) -> None:
     """--router and --robot: which running system a tool talks to."""
-    p.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
+    p.add_argument("--router", default=default_router(),
+                   help=f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})")  # fmt: skip
     p.add_argument("--robot", default="r0", help="robot id (namespace upaa/<robot>/...)")

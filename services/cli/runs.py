@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from typing import Any
 
@@ -14,10 +15,12 @@ from upaa.services.cli.auth import add_auth_args, credentials_from
 from upaa.services.cli.options import (
     DEFAULT_ROUTER,
     ENVS,
+    ROUTER_ENV,
     SCENARIOS,
     add_config_args,
     add_fault_args,
     config_from,
+    default_router,
     listed_faults,
     scenario_sets,
 )
@@ -125,11 +128,14 @@ def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser("run", help="run one process of the system")
     p.add_argument("service", choices=[*SERVICES, "robot-ur", "router"])
-    p.add_argument("--connect", default=DEFAULT_ROUTER, help="router endpoint (tcp/127.0.0.1:PORT)")
+    p.add_argument("--connect", default=default_router(),
+                   help=f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})")  # fmt: skip
     p.add_argument("--port", type=int, default=7447, help="router: the port to listen on (127.0.0.1)")
     p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
-    p.add_argument("--listen", help="router: listen endpoint instead of --port (docker: tcp/router:7447)")
+    p.add_argument("--listen", default=os.environ.get(ROUTER_ENV),
+                   help=f"router: listen endpoint instead of --port (default ${ROUTER_ENV}; docker: "
+                        "tcp/router:7447)")  # fmt: skip
     p.add_argument("--users-file", help="router: user:password lines (default <secrets>/users.txt)")
     p.add_argument("--acl", help="router: access control (default: the one upaa ships)")
     add_auth_args(p, "the service name")

@@ -275,7 +275,7 @@ class System:
         env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}  # merged into the file
         if self.secure:  # first use generates them; every child reads the same folder
             env[security.SECRETS_ENV] = str(security.ensure_secrets().resolve())
-        router = spawn("router", ["run", "router", "--port", str(port), *secure], self.workdir, env=env)
+        router = spawn("router", ["run", "router", "--listen", self.endpoint, *secure], self.workdir, env=env)
         self.children.append(router)
         try:
             wait_for_line(router, "router listening", 30.0)
