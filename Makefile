@@ -23,11 +23,14 @@ test: setup
 bench: setup
 	$(BIN)/upaa bench
 
-# docker compose with this installation's credentials (generated on first use, docker-compose.yml),
-# the containers running as the owner of their 0600 files.
-compose: setup
-	$(BIN)/upaa secrets init --if-missing
-	UPAA_UID=$$(id -u) UPAA_GID=$$(id -g) docker compose up --build
+# docker compose (its one-shot `secrets` service generates the credentials on first use), with the
+# real-time limits of deploy/compose.rt.yml where the daemon grants them (docs/deployment.md).
+COMPOSE ?= $(shell docker compose version >/dev/null 2>&1 && echo "docker compose" || echo docker-compose)
+compose:
+	$(COMPOSE) build secrets
+	if docker run --rm --ulimit rtprio=99 --ulimit memlock=-1 upaa:dev true 2>/dev/null; \
+	then $(COMPOSE) -f docker-compose.yml -f docker-compose.override.yml -f deploy/compose.rt.yml up; \
+	else $(COMPOSE) up; fi
 
 mutations: setup  # remove each safety mechanism in a copy of the tree: the named tests must fail
 	$(BIN)/python tests/mutations.py

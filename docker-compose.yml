@@ -1,9 +1,12 @@
-# upaa in containers. One image (deploy/Dockerfile) for the router and the four services, the same
-# configuration files as `upaa up --secure` (deploy/config, mounted read-only), and this
-# installation's credentials from deploy/secrets as compose secrets. Always secure: every service is a
-# client of the router with its own identity. None ships: generate them first (`upaa secrets init`),
-# and run the containers as yourself so they can read your 0600 files (UPAA_UID and UPAA_GID set to
-# the output of `id -u` and `id -g`). `make compose` does both.
+# upaa in containers. One image (deploy/Dockerfile) for the router, the four services and the one-shot
+# `secrets` service; the same configuration files as `upaa up --secure` (deploy/config, mounted
+# read-only). Always secure: every service is a client of the router with its own identity, and the
+# credentials are this installation's own: on first use the `secrets` service generates them into the
+# named volume `secrets`, which every other service mounts read-only and which `down` keeps (`down -v`
+# deletes it; the next `up` makes new ones).
+#   docker compose up                                              bridge network (+ docker-compose.override.yml)
+#   docker compose -f docker-compose.yml -f deploy/compose.host.yml up   the host's network, on loopback
+#   ... -f deploy/compose.rt.yml                                   real-time limits, where the daemon grants them
 # Why each setting (endpoints, restart policies, real-time limits, credentials): docs/deployment.md.
 
 x-upaa: &upaa
@@ -11,21 +14,21 @@ x-upaa: &upaa
   build:
     context: .
     dockerfile: deploy/Dockerfile
+    network: host  # pip reaches the package index the way the host does
+    args:
+      BASE_IMAGE: ${UPAA_BASE_IMAGE:-python:3.11-slim}
   init: true
-  # The owner of deploy/secrets (compose file secrets are bind mounts that keep the host's 0600 mode).
-  user: "${UPAA_UID:-10001}:${UPAA_GID:-10001}"
-  # Real-time limits (docs/deployment.md, "Real-time settings"); without them the services run unprioritised.
-  cap_add:
-    - SYS_NICE
-  ulimits:
-    rtprio: 99
-    memlock: -1
   volumes:
     - ./deploy/config:/etc/upaa:ro
+    - secrets:/var/lib/upaa/secrets:ro
   environment:
+    # The router's address, for every command and healthcheck (`upaa ... --connect/--router/--listen`).
+    UPAA_ROUTER: ${UPAA_ROUTER:-tcp/router:7447}
     UPAA_ZENOH_DOCKER_HOSTS: router
     UPAA__ROBOT__ID: ${UPAA_ROBOT_ID:-r0}
   depends_on:
+    secrets:
+      condition: service_completed_successfully
     router:
       condition: service_healthy
 
@@ -36,87 +39,74 @@ x-health: &health
   start_period: 60s
 
 services:
+  # One-shot: this installation's credentials, made on first use and kept after (--if-missing).
+  secrets:
+    <<: *upaa
+    depends_on: {}
+    environment: {}
+    network_mode: none
+    restart: "no"
+    volumes:
+      - secrets:/var/lib/upaa/secrets
+    command: ["upaa", "secrets", "init", "--if-missing", "--dir", "/var/lib/upaa/secrets"]
+
   router:
     <<: *upaa
-    depends_on: []
+    depends_on:
+      secrets:
+        condition: service_completed_successfully
     environment:
+      UPAA_ROUTER: ${UPAA_ROUTER:-tcp/router:7447}
       UPAA_ZENOH_DOCKER_HOSTS: router
-    # The host reaches the router on its own loopback only: upaa status/kill --router tcp/127.0.0.1:7447
-    ports:
-      - "127.0.0.1:7447:7447"
     restart: unless-stopped
-    command: ["upaa", "run", "router", "--listen", "tcp/router:7447", "--secure",
-              "--users-file", "/run/secrets/zenoh_users", "--acl", "/etc/upaa/zenoh-acl.json5"]
-    secrets: [zenoh_users, observer_password]
+    command: ["upaa", "run", "router", "--secure", "--users-file", "/var/lib/upaa/secrets/users.txt",
+              "--acl", "/etc/upaa/zenoh-acl.json5"]
     healthcheck:
       <<: *health
       start_period: 20s
-      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
-             "--service", "router", "--user", "observer", "--password-file", "/run/secrets/observer_password"]
+      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "router",
+             "--user", "observer", "--password-file", "/var/lib/upaa/secrets/observer.password"]
 
   robot:
     <<: *upaa
     restart: "no"
-    command: ["upaa", "run", "robot", "--connect", "tcp/router:7447", "--mode", "realtime",
-              "--config", "/etc/upaa/upaa.toml",
-              "--user", "robot", "--password-file", "/run/secrets/robot_password"]
-    secrets: [robot_password]
+    command: ["upaa", "run", "robot", "--mode", "realtime", "--config", "/etc/upaa/upaa.toml",
+              "--user", "robot", "--password-file", "/var/lib/upaa/secrets/robot.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
-             "--service", "robot", "--user", "robot", "--password-file", "/run/secrets/robot_password"]
+      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "robot",
+             "--user", "robot", "--password-file", "/var/lib/upaa/secrets/robot.password"]
 
   controller:
     <<: *upaa
     restart: on-failure
-    command: ["upaa", "run", "controller", "--connect", "tcp/router:7447", "--mode", "realtime",
-              "--config", "/etc/upaa/upaa.toml",
-              "--user", "controller", "--password-file", "/run/secrets/controller_password"]
-    secrets: [controller_password]
+    command: ["upaa", "run", "controller", "--mode", "realtime", "--config", "/etc/upaa/upaa.toml",
+              "--user", "controller", "--password-file", "/var/lib/upaa/secrets/controller.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
-             "--service", "controller", "--user", "controller",
-             "--password-file", "/run/secrets/controller_password"]
+      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "controller",
+             "--user", "controller", "--password-file", "/var/lib/upaa/secrets/controller.password"]
 
   supervisor:
     <<: *upaa
     restart: "no"
-    command: ["upaa", "run", "supervisor", "--connect", "tcp/router:7447", "--mode", "realtime",
-              "--config", "/etc/upaa/upaa.toml",
-              "--user", "supervisor", "--password-file", "/run/secrets/supervisor_password"]
-    secrets: [supervisor_password]
+    command: ["upaa", "run", "supervisor", "--mode", "realtime", "--config", "/etc/upaa/upaa.toml",
+              "--user", "supervisor", "--password-file", "/var/lib/upaa/secrets/supervisor.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
-             "--service", "supervisor", "--user", "supervisor",
-             "--password-file", "/run/secrets/supervisor_password"]
+      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "supervisor",
+             "--user", "supervisor", "--password-file", "/var/lib/upaa/secrets/supervisor.password"]
 
   estimator:
     <<: *upaa
     restart: on-failure
-    command: ["upaa", "run", "estimator", "--connect", "tcp/router:7447", "--mode", "realtime",
-              "--config", "/etc/upaa/upaa.toml",
-              "--user", "estimator", "--password-file", "/run/secrets/estimator_password"]
-    secrets: [estimator_password]
+    command: ["upaa", "run", "estimator", "--mode", "realtime", "--config", "/etc/upaa/upaa.toml",
+              "--user", "estimator", "--password-file", "/var/lib/upaa/secrets/estimator.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--router", "tcp/router:7447", "--robot", "${UPAA_ROBOT_ID:-r0}",
-             "--service", "estimator", "--user", "estimator",
-             "--password-file", "/run/secrets/estimator_password"]
+      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "estimator",
+             "--user", "estimator", "--password-file", "/var/lib/upaa/secrets/estimator.password"]
 
-# Generated per installation by `upaa secrets init` (deploy/secrets is git-ignored; docs/deployment.md).
-# The operator's password is for `upaa kill/reset --user operator` from outside; no container needs it.
-secrets:
-  zenoh_users:
-    file: ./deploy/secrets/users.txt
-  observer_password:
-    file: ./deploy/secrets/observer.password
-  robot_password:
-    file: ./deploy/secrets/robot.password
-  controller_password:
-    file: ./deploy/secrets/controller.password
-  supervisor_password:
-    file: ./deploy/secrets/supervisor.password
-  estimator_password:
-    file: ./deploy/secrets/estimator.password
+volumes:
+  # users.txt and one <identity>.password each, 0600, owned by the image's user (docs/deployment.md).
+  secrets: {}

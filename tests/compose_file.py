@@ -1,4 +1,4 @@
-"""docker-compose.yml as the tests read it: interpolated, and its container paths mapped to the repo."""
+"""docker-compose.yml as the tests read it: interpolated, its container paths mapped to local files."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"
 CONFIG_MOUNT = "/etc/upaa"  # ./deploy/config, read-only
-SECRETS_MOUNT = "/run/secrets"
+SECRETS_MOUNT = "/var/lib/upaa/secrets"  # the named volume `secrets`, filled by the one-shot service
 _VAR = re.compile(r"\$\{([A-Z_][A-Z0-9_]*):-([^}]*)\}")
 
 
@@ -38,33 +38,23 @@ def env_of(service: dict[str, Any]) -> dict[str, str]:
     return {k: str(v) for k, v in env.items()}
 
 
-SECRETS_DIR = "./deploy/secrets/"  # where compose reads the generated credentials
+def local_path(path: str, secrets: Path) -> Path | None:
+    """The local file behind a container path (the config mount or the credentials volume), None if not one.
 
-
-def local_path(compose: dict[str, Any], path: str, secrets: Path | None = None) -> Path | None:
-    """The repository file behind a container path (config mount or a secret), None if not one.
-
-    secrets: the folder `upaa secrets init` wrote, standing in for deploy/secrets (None: the repo's).
+    secrets: the folder standing in for the credentials volume.
     """
     if path.startswith(CONFIG_MOUNT + "/"):
         return REPO / "deploy" / "config" / path[len(CONFIG_MOUNT) + 1 :]
-    if path.startswith(SECRETS_MOUNT + "/"):
-        secret = compose.get("secrets", {}).get(path[len(SECRETS_MOUNT) + 1 :])
-        if not secret:
-            return Path("/nonexistent-secret") / path
-        file = secret["file"]
-        if secrets is not None and file.startswith(SECRETS_DIR):
-            return secrets / file[len(SECRETS_DIR) :]
-        return (REPO / file).resolve()
+    if path == SECRETS_MOUNT or path.startswith(SECRETS_MOUNT + "/"):
+        return secrets / path[len(SECRETS_MOUNT) + 1 :]
     return None
 
 
-def localize(compose: dict[str, Any], argv: list[str], hosts: dict[str, str],
-             secrets: Path | None = None) -> list[str]:  # fmt: skip
+def localize(argv: list[str], hosts: dict[str, str], secrets: Path) -> list[str]:
     """argv with container paths mapped to local files and tcp/NAME:PORT to the given local endpoints."""
     out = []
     for arg in argv:
-        mapped = local_path(compose, arg, secrets)
+        mapped = local_path(arg, secrets)
         arg = str(mapped) if mapped is not None else arg
         for remote, local in hosts.items():
             arg = arg.replace(remote, local)
@@ -72,7 +62,9 @@ def localize(compose: dict[str, Any], argv: list[str], hosts: dict[str, str],
     return out
 
 
-def child_env(service: dict[str, Any], extra: dict[str, str]) -> dict[str, str]:
-    """The process environment of a compose service run locally: ours minus UPAA settings, plus its own."""
+def child_env(service: dict[str, Any], extra: dict[str, str], hosts: dict[str, str]) -> dict[str, str]:
+    """The process environment of a compose service run locally: ours minus UPAA settings, plus its own
+    with tcp/NAME:PORT mapped to the given local endpoints (UPAA_ROUTER)."""
     base = {k: v for k, v in os.environ.items() if not k.startswith("UPAA")}
-    return {**base, **env_of(service), **extra}
+    own = {k: localize([v], hosts, Path("/nonexistent"))[0] for k, v in env_of(service).items()}
+    return {**base, **own, **extra}

@@ -1,9 +1,9 @@
 """docker-compose.yml emulated without an engine: its commands and environment, the host `router` as
-127.0.0.1 on a free port, container paths as the repo's files; a short push, then every healthcheck."""
+127.0.0.1 on a free port, container paths as local files (the credentials volume a fresh folder); the
+one-shot `secrets` service, a short push, then every healthcheck."""
 
 from __future__ import annotations
 
-import functools
 import subprocess
 import sys
 import time
@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.compose_file import REPO, child_env, load
-from tests.compose_file import localize as localize_with
+from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
 from upaa.common.config import load_config
 from upaa.common.law.reference import nominal_duration_s
@@ -53,45 +52,49 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push(tmp_path):
-    secrets = tmp_path / "deploy-secrets"  # first use: `upaa secrets init`, then `docker compose up`
-    done = subprocess.run([sys.executable, "-m", "upaa", "secrets", "init", "--dir", str(secrets)], cwd=REPO,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    secrets = tmp_path / "volume"  # first use: an empty credentials volume
     veto = compose_push(load(), secrets)
     assert veto is None, veto
+    assert {f.stat().st_mode & 0o777 for f in secrets.iterdir()} == {0o600}  # made by the one-shot
 
 
 def compose_push(compose: dict, secrets: Path) -> Limits | None:
     """Start the compose services in their order, run the push, check every healthcheck; the veto.
 
-    secrets: the folder `upaa secrets init` wrote, where compose would read deploy/secrets.
+    secrets: the (empty) folder standing in for the credentials volume.
     """
     endpoint = zc.endpoint(zc.free_port())
     hosts = {"tcp/router:7447": endpoint}
-    localize = functools.partial(localize_with, secrets=secrets)
     services = compose["services"]
     children: dict[str, procs.Child] = {}
     session = None
     try:
+        one_shot = services["secrets"]
+        done = subprocess.run(python_argv(localize(one_shot["command"], hosts, secrets)), cwd=REPO,
+                              env=child_env(one_shot, {}, hosts), capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
+        assert done.returncode == 0, done.stderr  # service_completed_successfully: the others may start
         router = services["router"]
-        env = child_env(router, SHORT)
-        children["router"] = procs.start(python_argv(localize(compose, router["command"], hosts)), env=env)
-        wait_healthy(
-            "router", localize(compose, router["healthcheck"]["test"], hosts), env, children["router"], 60
-        )
+        assert router["depends_on"] == {"secrets": {"condition": "service_completed_successfully"}}
+        env = child_env(router, SHORT, hosts)
+        children["router"] = procs.start(python_argv(localize(router["command"], hosts, secrets)), env=env)
+        check = localize(router["healthcheck"]["test"], hosts, secrets)
+        wait_healthy("router", check, env, children["router"], 60)
         cfg = load_config(
-            REPO / "deploy" / "config" / "upaa.toml", environ={**SHORT, **child_env(services["robot"], {})}
+            REPO / "deploy" / "config" / "upaa.toml",
+            environ={**SHORT, **child_env(services["robot"], {}, hosts)},
         )
-        observer = Credentials.from_file(
-            "observer", localize(compose, ["/run/secrets/observer_password"], {})[0]
-        )
+        observer = Credentials.from_file("observer", secrets / "observer.password")
         session = zenoh.open(zc.build("client", connect=[endpoint], usrpwd=observer.usrpwd()))
         rec = RunCollector(cfg)
         handles = rec.attach(session)
         for name in ("supervisor", "estimator", "controller", "robot"):
-            assert services[name]["depends_on"] == {"router": {"condition": "service_healthy"}}
-            argv = python_argv(localize(compose, services[name]["command"], hosts))
-            children[name] = procs.start(argv, env=child_env(services[name], SHORT))
+            assert services[name]["depends_on"] == {
+                "secrets": {"condition": "service_completed_successfully"},
+                "router": {"condition": "service_healthy"},
+            }
+            argv = python_argv(localize(services[name]["command"], hosts, secrets))
+            children[name] = procs.start(argv, env=child_env(services[name], SHORT, hosts))
         end, deadline = None, time.monotonic() + 240
         while end is None:
             end = rec.end_tick(nominal_duration_s(cfg.task), max_ticks(cfg))
@@ -103,8 +106,8 @@ def compose_push(compose: dict, secrets: Path) -> Limits | None:
             return rec.veto()
         assert rec.progress_fields()["box_travel_m"] > 0.05  # the box moved (0.2 m push: about 0.09 m)
         for name in ("robot", "controller", "supervisor", "estimator"):
-            check = localize(compose, services[name]["healthcheck"]["test"], hosts)
-            assert healthy(check, child_env(services[name], SHORT)), f"{name}'s healthcheck failed"
+            check = localize(services[name]["healthcheck"]["test"], hosts, secrets)
+            assert healthy(check, child_env(services[name], SHORT, hosts)), f"{name}'s healthcheck failed"
         del handles
         return None
     finally:

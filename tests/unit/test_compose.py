@@ -1,4 +1,5 @@
-"""docker-compose.yml and deploy/Dockerfile, checked without a Docker engine."""
+"""docker-compose.yml, its variants (override, deploy/compose.host.yml, deploy/compose.rt.yml) and
+deploy/Dockerfile, checked without a Docker engine."""
 
 from __future__ import annotations
 
@@ -8,15 +9,18 @@ import subprocess
 
 import pytest
 
-from tests.compose_file import COMPOSE, REPO, SECRETS_DIR, env_of, load, local_path
+from tests.compose_file import COMPOSE, REPO, SECRETS_MOUNT, env_of, load, local_path
 from upaa.common.config import ENV_PREFIX, load_config
 from upaa.services.cli import build_parser
 from upaa.services.shell import security as zenoh_security
 from upaa.services.shell import zenoh_config
 
-pytest.importorskip("yaml")
+yaml = pytest.importorskip("yaml")
 SERVICES = ("robot", "controller", "supervisor", "estimator")
+LONG_RUNNING = ("router", *SERVICES)
 SOURCES = [p for d in ("common", "services") for p in (REPO / d).rglob("*.py")]
+VARIANTS = {name: REPO / name for name in ("docker-compose.override.yml", "deploy/compose.host.yml",
+                                            "deploy/compose.rt.yml")}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -24,29 +28,44 @@ def compose():
     return load()
 
 
+def variant(name: str) -> dict:
+    return yaml.safe_load(VARIANTS[name].read_text())
+
+
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
-    """This installation's credentials, as `upaa secrets init` makes them before `docker compose up`."""
-    return zenoh_security.init_secrets(tmp_path_factory.mktemp("secrets") / "deploy-secrets")
+    """The credentials volume after the `secrets` service ran: this installation's own."""
+    return zenoh_security.init_secrets(tmp_path_factory.mktemp("volume") / "secrets")
 
 
-def parse(argv: list[str]):
+def parse(argv: list[str], env: dict[str, str], monkeypatch):
+    """argv parsed as a container would: with the service's environment (UPAA_ROUTER sets defaults)."""
     assert argv[0] == "upaa", argv
+    for var, value in env.items():
+        monkeypatch.setenv(var, value)
     return build_parser().parse_args(argv[1:])
 
 
-def test_five_services_and_one_image(compose):
-    assert set(compose["services"]) == {"router", *SERVICES}
+def test_six_services_and_one_image(compose):
+    assert set(compose["services"]) == {"secrets", *LONG_RUNNING}
     for name, svc in compose["services"].items():
         assert svc["image"] == "upaa:dev", name
-        assert svc["build"] == {"context": ".", "dockerfile": "deploy/Dockerfile"}, name
+        assert svc["build"] == {"context": ".", "dockerfile": "deploy/Dockerfile", "network": "host",
+                                "args": {"BASE_IMAGE": "python:3.11-slim"}}, name  # fmt: skip
+    assert load({"UPAA_BASE_IMAGE": "upaa-base:bookworm"})["services"]["robot"]["build"]["args"] == {
+        "BASE_IMAGE": "upaa-base:bookworm"
+    }
 
 
-@pytest.mark.parametrize("name", ["router", *SERVICES])
+@pytest.mark.parametrize("name", LONG_RUNNING)
 def test_command_and_healthcheck_are_valid_upaa_commands(compose, name, monkeypatch):
     svc = compose["services"][name]
-    monkeypatch.setenv(zenoh_config.DOCKER_HOSTS_ENV, env_of(svc)[zenoh_config.DOCKER_HOSTS_ENV])
-    args = parse(svc["command"])
+    env = env_of(svc)
+    assert env["UPAA_ROUTER"] == "tcp/router:7447"  # the router's address from the environment, by default
+    assert load({"UPAA_ROUTER": "tcp/router:7448"})["services"][name]["environment"]["UPAA_ROUTER"].endswith(
+        ":7448"
+    )
+    args = parse(svc["command"], env, monkeypatch)
     assert args.command == "run" and args.service == name
     assert args.secure or args.user, "compose is always secure"
     if name == "router":
@@ -56,66 +75,118 @@ def test_command_and_healthcheck_are_valid_upaa_commands(compose, name, monkeypa
         assert zenoh_config.check_endpoint(args.connect) == "tcp/router:7447"
     check = svc["healthcheck"]["test"]
     assert check[0] == "CMD"
-    health = parse(check[1:])
+    health = parse(check[1:], env, monkeypatch)
     assert (health.command, health.service, health.router) == ("status", name, "tcp/router:7447")
-    assert health.robot == load_config(environ=env_of(svc)).robot.id
+    assert health.robot == load_config(environ=env).robot.id
     assert health.user and health.password_file
+
+
+def test_the_router_address_defaults_to_loopback_without_the_environment(monkeypatch):
+    """The positive control of the test above: the defaults come from UPAA_ROUTER, not from the parser."""
+    monkeypatch.delenv("UPAA_ROUTER", raising=False)
+    args = build_parser().parse_args(["run", "robot"])
+    assert (
+        args.connect == "tcp/127.0.0.1:7447" and build_parser().parse_args(["run", "router"]).listen is None
+    )
+
+
+def test_the_one_shot_generates_the_credentials_into_the_volume(compose, monkeypatch):
+    svc = compose["services"]["secrets"]
+    args = parse(svc["command"], env_of(svc), monkeypatch)
+    assert (args.command, args.action, args.dir, args.if_missing) == ("secrets", "init", SECRETS_MOUNT, True)
+    assert svc["volumes"] == [f"secrets:{SECRETS_MOUNT}"]  # the only one that writes there
+    assert (
+        svc["network_mode"] == "none"
+        and svc["restart"] == "no"
+        and "depends_on" not in svc
+        or not svc["depends_on"]
+    )
+    assert compose["volumes"] == {"secrets": {}}
+    done = "service_completed_successfully"
+    assert compose["services"]["router"]["depends_on"] == {"secrets": {"condition": done}}
+    for name in SERVICES:
+        assert compose["services"][name]["depends_on"] == {
+            "secrets": {"condition": done}, "router": {"condition": "service_healthy"}}  # fmt: skip
 
 
 def test_restart_policies_keep_robot_and_supervisor_down(compose):
     policy = {name: svc["restart"] for name, svc in compose["services"].items()}
-    assert policy == {"router": "unless-stopped", "robot": "no", "supervisor": "no",
+    assert policy == {"router": "unless-stopped", "robot": "no", "supervisor": "no", "secrets": "no",
                       "controller": "on-failure", "estimator": "on-failure"}  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["router", *SERVICES])
-def test_realtime_settings_config_mount_and_dependencies(compose, name):
-    svc = compose["services"][name]
-    assert "SYS_NICE" in svc["cap_add"]
-    assert {"rtprio", "memlock"} <= set(svc["ulimits"])
-    assert "./deploy/config:/etc/upaa:ro" in svc["volumes"]
-    if name != "router":
-        assert svc["depends_on"] == {"router": {"condition": "service_healthy"}}
+@pytest.mark.parametrize("name", LONG_RUNNING)
+def test_config_and_credentials_mounted_read_only(compose, name):
+    assert compose["services"][name]["volumes"] == [
+        "./deploy/config:/etc/upaa:ro",
+        f"secrets:{SECRETS_MOUNT}:ro",
+    ]
 
 
-def test_the_secrets_are_the_generated_files_and_never_committed(compose):
-    generated = {f.name for f in zenoh_security.secret_files(REPO / "deploy" / "secrets")}
-    files = [secret["file"] for secret in compose["secrets"].values()]
-    assert files and all(f.startswith(SECRETS_DIR) and f[len(SECRETS_DIR) :] in generated for f in files)
+def test_what_the_host_variant_cannot_take_is_in_the_files_it_leaves_out(compose):
+    """Compose 1.29 cannot remove a key an earlier file set: no ports, ulimits or cap_add in the base file."""
+    for name, svc in compose["services"].items():
+        assert not {"ports", "ulimits", "cap_add", "network_mode"} & set(svc) or name == "secrets", name
+    bridge = variant("docker-compose.override.yml")["services"]
+    assert bridge == {
+        "router": {"ports": ["127.0.0.1:${UPAA_ROUTER_PORT:-7447}:7447"]}
+    }  # the host's loopback
+    rt = variant("deploy/compose.rt.yml")["services"]
+    assert set(rt) == set(LONG_RUNNING)
+    for svc in rt.values():
+        assert svc == {"cap_add": ["SYS_NICE"], "ulimits": {"rtprio": 99, "memlock": -1}}
+
+
+def test_the_host_variant_is_loopback_only(monkeypatch):
+    host = variant("deploy/compose.host.yml")["services"]
+    assert set(host) == set(LONG_RUNNING)  # the one-shot has no network at all (network_mode none)
+    for svc in host.values():
+        assert svc["network_mode"] == "host" and set(svc) == {"network_mode", "environment"}
+        env = {k: str(v) for k, v in svc["environment"].items()}
+        assert env == {"UPAA_ROUTER": "${UPAA_ROUTER:-tcp/127.0.0.1:7447}", "UPAA_ZENOH_DOCKER_HOSTS": ""}
+        monkeypatch.setenv(zenoh_config.DOCKER_HOSTS_ENV, env["UPAA_ZENOH_DOCKER_HOSTS"])
+        assert zenoh_config.check_endpoint("tcp/127.0.0.1:7447") and not zenoh_config.docker_hosts()
+        with pytest.raises(zenoh_config.ZenohConfigError):  # no container name is accepted there
+            zenoh_config.check_endpoint("tcp/router:7447")
+    code = re.sub(r"#.*", "", VARIANTS["deploy/compose.host.yml"].read_text())
+    assert not re.search(r"172\.|0\.0\.0\.0", code)
+
+
+def test_every_password_file_is_a_generated_one_and_none_is_committed(compose):
+    names = {f.name for f in zenoh_security.secret_files(REPO / "deploy" / "secrets")}
+    for svc in compose["services"].values():
+        argv = svc["command"] + svc.get("healthcheck", {}).get("test", [])
+        used = [a for a in argv if a.startswith(SECRETS_MOUNT + "/")]
+        assert all(a[len(SECRETS_MOUNT) + 1 :] in names for a in used), used
     tracked = subprocess.run(["git", "ls-files", "deploy/secrets"], cwd=REPO, capture_output=True, text=True)
     assert tracked.returncode == 0 and tracked.stdout.split() == ["deploy/secrets/README.md"], tracked.stdout
+    files = [f"deploy/secrets/{n}" for n in sorted(names)]
     ignored = subprocess.run(["git", "check-ignore", *files], cwd=REPO, capture_output=True, text=True)
     assert ignored.stdout.split() == files, "git must ignore every generated credential"
 
 
-def test_containers_run_as_the_owner_of_the_secrets():
-    for name, svc in load()["services"].items():
-        assert svc["user"] == "10001:10001", name  # the image's own unprivileged user by default
-    for name, svc in load({"UPAA_UID": "1234", "UPAA_GID": "5678"})["services"].items():
-        assert svc["user"] == "1234:5678", name  # `make compose`: the user who ran `upaa secrets init`
-
-
 def test_every_referenced_file_exists(compose, generated):
     assert (REPO / compose["services"]["router"]["build"]["dockerfile"]).is_file()
-    for name, svc in compose["services"].items():
-        for volume in svc["volumes"]:
-            assert (REPO / volume.split(":")[0]).exists(), volume
+    for name in LONG_RUNNING:
+        svc = compose["services"][name]
+        assert (REPO / svc["volumes"][0].split(":")[0]).is_dir()
         argv = svc["command"] + svc["healthcheck"]["test"]
         paths = [a for a in argv if a.startswith("/")]
         assert paths, name
         for path in paths:
-            local = local_path(compose, path, generated)
+            local = local_path(path, generated)
             assert local is not None and local.is_file(), f"{name}: {path} -> {local}"
-        for secret in svc.get("secrets", []):
-            assert secret in compose["secrets"], (name, secret)
-        used = {a.rsplit("/", 1)[1] for a in argv if a.startswith("/run/secrets/")}
-        assert used <= set(svc.get("secrets", [])), f"{name} reads a secret it is not given"
+        if name != "router":  # each service logs in with its own identity
+            assert [p for p in paths if p.startswith(SECRETS_MOUNT)] == [
+                f"{SECRETS_MOUNT}/{name}.password"
+            ] * 2
 
 
 def test_every_environment_variable_is_consumed(compose):
     code = "\n".join(p.read_text() for p in SOURCES)
+    host = variant("deploy/compose.host.yml")["services"]["robot"]["environment"]
     for name, svc in compose["services"].items():
-        for var, value in env_of(svc).items():
+        for var, value in {**env_of(svc), **{k: str(v) for k, v in host.items()}}.items():
             if var.startswith(ENV_PREFIX):
                 load_config(environ={var: value})  # a valid config key (unknown keys raise)
                 assert name != "router", "the router reads no upaa configuration"
@@ -125,30 +196,49 @@ def test_every_environment_variable_is_consumed(compose):
 
 def test_credentials_never_inline(compose, generated):
     passwords = set(zenoh_security.read_users(generated / "users.txt").values())
-    text = COMPOSE.read_text()
-    assert len(passwords) == len(zenoh_security.IDENTITIES) and not any(p in text for p in passwords)
-    assert "dev-only" not in text and "CHANGE-ME" not in text  # the old committed ones
+    texts = [COMPOSE.read_text(), *(p.read_text() for p in VARIANTS.values())]
+    assert len(passwords) == len(zenoh_security.IDENTITIES)
+    assert not any(p in text for p in passwords for text in texts)
+    assert not any("dev-only" in text or "CHANGE-ME" in text for text in texts)  # the old committed ones
     for svc in compose["services"].values():
         assert not any(re.search("pass|secret|token", k, re.I) for k in env_of(svc))
-        argv = svc["command"] + svc["healthcheck"]["test"]
-        assert "--password" not in argv
+        assert "--password" not in svc["command"] + svc.get("healthcheck", {}).get("test", [])
 
 
-def test_dockerfile_slim_nonroot_and_no_secrets():
+def test_dockerfile_takes_its_base_and_brings_the_shared_libraries():
     text = (REPO / "deploy" / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
+    code = re.sub(r"#.*", "", text)
+    assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", text, re.M)
+    assert re.findall(r"^FROM (\S+)", text, re.M) == ["${BASE_IMAGE}", "${BASE_IMAGE}"]  # two stages
+    assert "libgomp1" in code and "libquadmath0" in code  # pinocchio's wheels link both
     user = re.findall(r"^USER (\S+)", text, re.M)
     assert user and user[-1].split(":")[0] not in ("root", "0")
-    assert re.search(r"^RUN pip install \.", text, re.M)
-    copied = {path for src in re.findall(r"^COPY (.+) \S+$", text, re.M) for path in src.split()}
+    assert re.search(r"install -d -o upaa -g upaa -m 0700 " + re.escape(SECRETS_MOUNT), code)
+    copied = {path for src in re.findall(r"^COPY (?!--from)(.+) \S+$", text, re.M) for path in src.split()}
     assert all((REPO / path).exists() for path in copied), copied
     assert {"pyproject.toml", "setup.py", "upaa", "common", "services"} <= copied  # all `pip install .` needs
-    assert "secrets" not in re.sub(r"#.*", "", text)
+    assert "secrets" not in re.sub(re.escape(SECRETS_MOUNT), "", code)
     assert "deploy/secrets" in (REPO / ".dockerignore").read_text().split()
 
 
+def test_the_base_image_script_names_its_packages_and_key():
+    text = (REPO / "deploy" / "base-image.sh").read_text()
+    packages = re.search(r"^PACKAGES=(\S+)$", text, re.M).group(1).split(",")
+    assert {"python3", "python3-venv", "ca-certificates", "libgomp1", "libquadmath0"} == set(packages)
+    assert "upaa.base.key" in text and "--variant=minbase" in text
+
+
+HOST = ["docker-compose.yml", "deploy/compose.host.yml"]
+
+
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (1.29, apt) not installed")
-def test_docker_compose_config_accepts_the_file():
-    done = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], cwd=REPO,
+@pytest.mark.parametrize("files", [[], HOST, [*HOST, "deploy/compose.rt.yml"]], ids=["bridge", "host", "rt"])
+def test_docker_compose_config_accepts_the_files(files):
+    done = subprocess.run(["docker-compose", *(a for f in files for a in ("-f", f)), "config"], cwd=REPO,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
+    merged = yaml.safe_load(done.stdout)["services"]
+    host = "deploy/compose.host.yml" in files
+    assert all((merged[s].get("network_mode") == "host") == host for s in LONG_RUNNING)
+    assert ("ports" in merged["router"]) == (not files)  # the override only without -f
+    assert all(("ulimits" in merged[s]) == ("deploy/compose.rt.yml" in files) for s in LONG_RUNNING)
