@@ -235,6 +235,12 @@ def run_push(c: Compose, observer: Path) -> int:
     )
 
 
+def moving(watch: Watch) -> bool:
+    """The newest state's TCP speed above MOVING (one snapshot: the subscriber keeps adding states)."""
+    speed = watch.speeds()[0] if watch.rec.state_t else {}
+    return bool(speed) and speed[max(speed)] > MOVING
+
+
 def kill_stops_the_robot(c: Compose, observer: Path, operator: Path) -> None:
     """A new run (the four services restarted); `upaa kill` as the operator while the TCP moves."""
     c.ok("stop", *SERVICES)
@@ -242,7 +248,7 @@ def kill_stops_the_robot(c: Compose, observer: Path, operator: Path) -> None:
     try:
         c.ok("start", *SERVICES)
         deadline = time.monotonic() + 120
-        while not (watch.rec.state and watch.speeds()[0][max(watch.rec.state)] > MOVING):
+        while not moving(watch):
             assert watch.rec.veto() is None and time.monotonic() < deadline, "the push never got under way"
             time.sleep(0.01)
         done = upaa("kill", "--router", c.endpoint, "--user", "operator", "--password-file", str(operator),
