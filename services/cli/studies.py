@@ -11,6 +11,17 @@ from upaa.services.cli.options import ENVS, add_config_args
 from upaa.services.experiments import NAMES as EXPERIMENTS
 
 
+def jobs_count(text: str) -> int:
+    """--jobs: a whole number >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--jobs must be a whole number >= 1, got {text!r}")
+    return n
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from upaa.services.bench.runner import run_benchmarks
 
@@ -48,6 +59,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--env", choices=ENVS, help="robot.env (default from config)")
     p.add_argument("--distributed", action="store_true", help="run over Zenoh, in lockstep")
     p.add_argument("--resume", action="store_true", help="skip runs already finished in --out")
+    p.add_argument("--jobs", type=jobs_count, default=1, metavar="N",
+                   help="sweep: N runs at a time in worker processes (in process only)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--masses", default="1,3,5", help="sweep: box masses [kg]")
     p.add_argument("--frictions", default="0.2,0.4,0.6", help="sweep: box frictions mu")

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
+import multiprocessing
 import platform
 import subprocess
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,6 +79,28 @@ def load_run(out: Path, name: str) -> RunResult:
     return RunResult(summary, series)
 
 
+def execute(
+    out: Path, name: str, cfg: Config, distributed: bool, progress: ProgressLine | None = None
+) -> tuple[RunResult, float]:
+    """Run one configuration and write <name>.json/.npz; (the result, its wall time [s]). Top-level,
+    so that --jobs can run it in a worker process."""
+    start = time.monotonic()
+    if distributed:
+        from upaa.services.runs.distributed import run_distributed
+
+        result = run_distributed(cfg, progress=progress)  # lockstep: bit-equal to in-process
+    else:
+        result = run_inprocess(cfg, progress)
+    if progress:
+        progress.done()
+    wall = time.monotonic() - start
+    if stopped_early(result.series, cfg) and not result.summary["vetoed"]:
+        result.summary["vetoed"] = True  # the runner stops on a veto before it records the row
+    write_summary(out / f"{name}.json", result.summary)
+    save_npz(out / f"{name}.npz", result.series)
+    return result, wall
+
+
 @dataclass
 class Experiment:
     """One experiment's output folder: each run is written as it ends and logged in manifest.json."""
@@ -131,41 +155,58 @@ class Experiment:
         """Run (or, with --resume, reload) one configuration and write <name>.json/.npz at once."""
         self.done += 1
         tag = f"[{self.done}/{self.planned or '?'}] {self.name}/{name}"
-        entry = self.manifest["runs"].get(name, {})
-        files = (self.out / f"{name}.json", self.out / f"{name}.npz")
-        if self.resume and entry.get("config_hash") == cfg.hash() and all(f.exists() for f in files):
+        if self._finished(name, cfg):
             self.log(f"{tag}: finished earlier, reloaded")
             return load_run(self.out, name)
-        quiet = getattr(self.args, "quiet", False)
-        start = time.monotonic()
-        progress = None if quiet else ProgressLine(tag)
-        if getattr(self.args, "distributed", False):
-            from upaa.services.runs.distributed import run_distributed
+        distributed = bool(getattr(self.args, "distributed", False))
+        progress = None if getattr(self.args, "quiet", False) else ProgressLine(tag)
+        result, wall = execute(self.out, name, cfg, distributed, progress)
+        self._record(tag, name, cfg, result.summary, wall)
+        return result
 
-            result = run_distributed(cfg, progress=progress)  # lockstep: bit-equal to in-process
-        else:
-            result = run_inprocess(cfg, progress)
-        if progress:
-            progress.done()
-        wall = time.monotonic() - start
-        if stopped_early(result.series, cfg) and not result.summary["vetoed"]:
-            result.summary["vetoed"] = True  # the runner stops on a veto before it records the row
-        write_summary(files[0], result.summary)
-        save_npz(files[1], result.series)
+    def run_all(self, runs: Sequence[tuple[str, Config]]) -> list[RunResult]:
+        """Every (name, config) as run() does, --jobs of them at a time in worker processes. Each run is
+        deterministic in process, so the results are those of a serial run; each is recorded in the
+        manifest as it ends, so --resume picks up after an interruption."""
+        jobs = int(getattr(self.args, "jobs", 1) or 1)
+        if jobs <= 1:
+            return [self.run(name, cfg) for name, cfg in runs]
+        if getattr(self.args, "distributed", False):
+            raise ExperimentError("--jobs runs configurations in process; leave out --distributed")
+        todo = [(name, cfg) for name, cfg in runs if not self._finished(name, cfg)]
+        self.done += len(runs) - len(todo)
+        if len(todo) < len(runs):
+            self.log(f"{len(runs) - len(todo)} run(s) finished earlier, reloaded")
+        spawn = multiprocessing.get_context("spawn")  # a clean interpreter: no inherited MuJoCo or locks
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=spawn) as pool:
+            futures = {pool.submit(execute, self.out, name, cfg, False): (name, cfg) for name, cfg in todo}
+            for future in as_completed(futures):
+                name, cfg = futures[future]
+                result, wall = future.result()
+                self.done += 1
+                self._record(f"[{self.done}/{self.planned or len(runs)}] {self.name}/{name}", name, cfg,
+                             result.summary, wall)  # fmt: skip
+        return [load_run(self.out, name) for name, _ in runs]
+
+    def _finished(self, name: str, cfg: Config) -> bool:
+        """With --resume: this configuration's files are there from an earlier run of the same config."""
+        entry = self.manifest["runs"].get(name, {})
+        files = (self.out / f"{name}.json", self.out / f"{name}.npz")
+        return self.resume and entry.get("config_hash") == cfg.hash() and all(f.exists() for f in files)
+
+    def _record(self, tag: str, name: str, cfg: Config, s: Mapping[str, Any], wall: float) -> None:
         self.manifest["runs"][name] = {
             "config_hash": cfg.hash(),
             "config": cfg.to_dict(),
             "mode": "distributed" if getattr(self.args, "distributed", False) else "inprocess",
             "wall_s": round(wall, 3),
-            "files": [f.name for f in files],
+            "files": [f"{name}.json", f"{name}.npz"],
         }
         self.write_manifest()
-        s = result.summary
         self.log(
             f"{tag}: done in {wall:.1f} s, sim {s['sim_time_s']:.1f} s, median|eps| "
             f"{s['median_abs_eps']:.3f}, box {s['box_travel_m']:.3f} m, vetoed {s['vetoed']}"
         )
-        return result
 
     def finish(self, outputs: Sequence[Path], status: str = "complete") -> None:
         self.manifest["outputs"] = sorted({*self.manifest["outputs"], *(p.name for p in outputs)})

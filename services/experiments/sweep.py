@@ -133,15 +133,13 @@ def run(exp: Experiment) -> list[Path]:
     env = exp.config().robot.env
     path = PATHS.get(env, TANK)
     exp.planned = len(laws) * len(masses) * len(mus)
-    cases = []
-    for law in laws:
-        for mass in masses:
-            for mu in mus:
-                case_sets = [f"scenario.box_mass={mass:g}", f"scenario.box_friction={mu:g}",
-                             f'controller.p_plus_law="{law}"']  # fmt: skip
-                cfg = exp.config(path, controller="upaa", fixed=case_sets)
-                res = exp.run(f"{law}_m{mass:g}_mu{mu:g}", cfg)
-                cases.append(case(law, mass, mu, res.series, res.summary, cfg.task.axis))
+    grid = [(law, mass, mu) for law in laws for mass in masses for mu in mus]
+    runs = [(f"{law}_m{mass:g}_mu{mu:g}", exp.config(path, controller="upaa", fixed=[
+        f"scenario.box_mass={mass:g}", f"scenario.box_friction={mu:g}", f'controller.p_plus_law="{law}"']))
+        for law, mass, mu in grid]  # fmt: skip
+    results = exp.run_all(runs)  # --jobs at a time
+    axis = runs[0][1].task.axis
+    cases = [case(*point, res.series, res.summary, axis) for point, res in zip(grid, results, strict=True)]
     verdict = {
         law: {
             "cases": sum(c.law == law for c in cases),

@@ -105,6 +105,33 @@ def test_sweep(tmp_path, figures):
     check_manifest(out, ["headroom_m1_mu0.3", "headroom_m2_mu0.3"])
 
 
+def test_sweep_jobs_gives_the_serial_results_and_resumes(tmp_path, capsys):
+    grid = ["--env", "pointmass", "--masses", "1,2", "--frictions", "0.3,0.5", "--laws", "headroom",
+            "--set", "task.distance=0.3", "--quiet"]  # fmt: skip
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    assert main(["experiment", "sweep", "--out", str(serial), *grid]) == 0
+    assert main(["experiment", "sweep", "--out", str(parallel), "--jobs", "2", *grid]) == 0
+    cases = [json.loads((d / "sweep.json").read_text())["cases"] for d in (serial, parallel)]
+    assert len(cases[0]) == 4 and cases[0] == cases[1]  # the same numbers, in the same order
+    for name in ("headroom_m1_mu0.3", "headroom_m2_mu0.5"):
+        with np.load(serial / f"{name}.npz") as a, np.load(parallel / f"{name}.npz") as b:
+            assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)  # bit for bit
+    walls = {n: r["wall_s"] for n, r in json.loads((parallel / "manifest.json").read_text())["runs"].items()}
+    assert len(walls) == 4
+    capsys.readouterr()
+    assert main(["experiment", "sweep", "--out", str(parallel), "--jobs", "2", "--resume", *grid[:-1]]) == 0
+    assert "4 run(s) finished earlier, reloaded" in capsys.readouterr().err
+    runs = json.loads((parallel / "manifest.json").read_text())["runs"]
+    assert {n: r["wall_s"] for n, r in runs.items()} == walls  # nothing ran again
+    assert json.loads((parallel / "sweep.json").read_text())["cases"] == cases[0]
+
+
+def test_sweep_jobs_must_be_a_whole_number_of_at_least_one(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["experiment", "sweep", "--jobs", "0"])
+    assert exc.value.code == 2 and "--jobs must be a whole number >= 1, got '0'" in capsys.readouterr().err
+
+
 def test_a_bad_argument_fails_clearly_and_marks_the_manifest(tmp_path, capsys):
     out = tmp_path / "bad"
     assert main(["experiment", "sweep", "--out", str(out), *PM, "--masses", "1,heavy"]) == 2
