@@ -14,26 +14,13 @@ from upaa.services.controller.ft_source import RtdeFtSource
 CFG = load_config(overrides=['robot.env="pointmass"'])
 
 
-class CartesianKinematics:
-    """q is the tool position (a Cartesian robot, as the point mass); a stand-in for one piece."""
-
-    n = 3
-
-    def forward(self, q):
-        return q[:3].copy(), np.eye(3)
-
-
-def follow_ik(q, v_des, p_des, r_des):
-    return v_des.copy()
-
-
 def state(force_y: float) -> RobotState:
     force = np.array([0.0, force_y, 0.0, 0.0, 0.0, 0.0])
     return RobotState(0.0, 0, np.zeros(3), np.zeros(3), np.zeros(6), np.zeros(6), force)
 
 
 def running_core() -> ControllerCore:
-    core = ControllerCore(CFG, CartesianKinematics(), follow_ik)
+    core = ControllerCore.for_robot(CFG)  # the point mass's Cartesian kinematics and its IK
     idle = initial_limits(CFG)
     for _ in range(CFG.ft.tare_ticks):
         core.step(state(0.0), idle)  # the tare window
