@@ -13,11 +13,10 @@ from matplotlib.figure import Figure
 
 import upaa.services.runs.plotting  # noqa: F401  (selects the Agg backend)
 from upaa.services.experiments.base import Experiment, ExperimentError, md_table, provenance, save_figure
+from upaa.services.runs.changes import GAMMA_MIN, TOLERANCE  # p_plus within 20 %, gamma >= 0.9
 from upaa.services.runs.summary import LAST_WINDOW_S
 
 G = 9.81
-TOLERANCE = 0.2  # p_plus within 20% of the applied power
-GAMMA_MIN = 0.9
 TANK = ["tank.initial_j=400", "tank.t_max_j=500"]  # 5 kg at mu 0.6 draws ~3.5 W: ~210 J in 60 s
 # The pusher can only push (one-sided contact on both plants), so a back-and-forth path loses the
 # box on the way back: the long push needs a long table, which only the point-mass plant has.

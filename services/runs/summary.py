@@ -20,11 +20,11 @@ def summarize(
     controller: str,
     scenario: str,
     dt: float,
-    varying: ScenarioConfig | None = None,
+    varying: ScenarioConfig,
 ) -> dict[str, Any]:
     """Every contract field (docs/architecture.md, "The run summary"); per-axis ones are the push axis'.
 
-    varying: the scenario whose friction patches and mass steps are the run's changes (none without)."""
+    varying: the scenario whose friction patches and mass steps are the run's changes."""
     run = data["running"] > 0.5
     if not np.any(run):
         raise ValueError("the run never reached RUNNING: nothing to summarize")
@@ -32,7 +32,7 @@ def summarize(
     eps = np.abs(data["eps"][run, axis])
     last = run & (t >= t[run][-1] - LAST_WINDOW_S)
     box = data["box"][:, axis]
-    followed = follow(data, changes(data, varying, axis), axis, dt) if varying is not None else []
+    followed = follow(data, changes(data, varying, axis), axis, dt)
     return {
         "controller": controller,
         "scenario": scenario,
