@@ -23,6 +23,9 @@ def default_router() -> str:
     return os.environ.get(ROUTER_ENV) or DEFAULT_ROUTER
 
 
+ROUTER_HELP = f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})"
+
+
 def add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML file merged over the defaults (deploy/config/upaa.toml is the "
                                     "annotated copy of them)")  # fmt: skip
@@ -63,6 +66,5 @@ def scenario_sets(args: argparse.Namespace) -> list[str]:
 
 def add_router_args(p: argparse.ArgumentParser) -> None:
     """--router and --robot: which running system a tool talks to."""
-    p.add_argument("--router", default=default_router(),
-                   help=f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})")  # fmt: skip
+    p.add_argument("--router", default=default_router(), help=ROUTER_HELP)
     p.add_argument("--robot", default="r0", help="robot id (namespace upaa/<robot>/...)")

@@ -13,7 +13,7 @@ from typing import Any
 
 from upaa.common.wire.keys import Keys
 from upaa.services.cli.auth import add_auth_args, credentials_from
-from upaa.services.cli.options import DEFAULT_ROUTER, ROUTER_ENV, add_router_args, default_router
+from upaa.services.cli.options import ROUTER_HELP, add_router_args, default_router
 from upaa.services.recording.mcap_file import RecordingError
 from upaa.services.recording.plot import plot
 from upaa.services.recording.recorder import RecordProgress, record
@@ -103,8 +103,7 @@ def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser("replay", help="republish a recording on Zenoh (into a router with no live system)")
     p.add_argument("recording", metavar="IN.mcap")
-    p.add_argument("--router", default=default_router(),
-                   help=f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})")  # fmt: skip
+    p.add_argument("--router", default=default_router(), help=ROUTER_HELP)
     p.add_argument("--rate", type=parse_rate, default=1.0, metavar="1.0|N|max",
                    help="1.0: the recorded timing; N: N times faster; max: as fast as possible")  # fmt: skip
     p.set_defaults(handler=cmd_replay)

@@ -13,9 +13,9 @@ from upaa.common.config import CONTROLLER_PRESETS, load_config
 from upaa.common.wire.keys import SERVICES
 from upaa.services.cli.auth import add_auth_args, credentials_from
 from upaa.services.cli.options import (
-    DEFAULT_ROUTER,
     ENVS,
     ROUTER_ENV,
+    ROUTER_HELP,
     SCENARIOS,
     add_config_args,
     add_fault_args,
@@ -128,8 +128,7 @@ def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser("run", help="run one process of the system")
     p.add_argument("service", choices=[*SERVICES, "robot-ur", "router"])
-    p.add_argument("--connect", default=default_router(),
-                   help=f"router endpoint (${ROUTER_ENV}, else {DEFAULT_ROUTER})")  # fmt: skip
+    p.add_argument("--connect", default=default_router(), help=ROUTER_HELP)
     p.add_argument("--port", type=int, default=7447, help="router: the port to listen on (127.0.0.1)")
     p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
