@@ -3,7 +3,7 @@
 Usage: python tests/mutations.py [NAME ...]   (make mutations; every mutation when no name is given)
 
 Why explicit mutations and not mutmut or cosmic-ray: those generate every operator-level mutant of
-whole files and report a score, which would take hours here and bury the question the issue asks:
+whole files and report a score, which would take hours here and bury the question this table answers:
 is each safety check, the valve and its cap, the alpha and phi shaping and the non-finite fallback
 covered by a test that fails without it? Each mutation below is one source patch that removes one
 of them; the script asserts that it applied, runs the fast tests named for it, and prints the table.

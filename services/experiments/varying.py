@@ -30,8 +30,8 @@ RUNS = {  # run name: (controller preset, p_plus_law)
 def schedule(cfg: Config) -> list[str]:
     """The rough patch (mu x2) on the second quarter of the path, +2 kg at 3/4 of the push's time.
 
-    (The issue's middle third and 2/3 of the time put the patch's end and the step together, so
-    the bound's way back down could not be seen; quarters give each change 15 s.)"""
+    (A middle-third patch and a step at 2/3 of the time put the patch's end and the step together,
+    so the bound's way back down could not be seen; quarters give each change 15 s.)"""
     d, mu = cfg.task.distance, cfg.scenario.box_friction
     step_s = 0.75 * nominal_duration_s(cfg.task)
     return [
@@ -41,7 +41,7 @@ def schedule(cfg: Config) -> list[str]:
 
 
 def targets(changes: Sequence[Mapping], max_p_plus_w: float, p_max_w: float) -> dict[str, bool]:
-    """Issue 18, item 3, for one run."""
+    """The targets of docs/results.md, section 5, for one run."""
     settle = [c["p_plus_settle_s"] for c in changes]
     back = [c["gamma_back_s"] for c in changes]
     ends = [c for c in changes if c["kind"] == "patch_end"]

@@ -52,7 +52,7 @@ def docker(tmp_path_factory):
 def test_the_image_imports_its_wheels_and_runs_upaa_sim(docker):
     code = "import pinocchio, mujoco, zenoh; print(pinocchio.__version__, mujoco.__version__)"
     done = run(["docker", "run", "--rm", "upaa:dev", "python", "-c", code])
-    assert done.returncode == 0, done.stderr[-2000:]  # libgomp, libquadmath: issue 16's first defect
+    assert done.returncode == 0, done.stderr[-2000:]  # needs libgomp1, libquadmath0 (Dockerfile)
     done = run(["docker", "run", "--rm", "upaa:dev", "upaa", "sim", "--quiet", "--set", "task.distance=0.2"])
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads(done.stdout)  # MuJoCo's UR10e and pinocchio's IK inside the image
