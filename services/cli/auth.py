@@ -22,13 +22,20 @@ def add_auth_args(p: argparse.ArgumentParser, who: str) -> None:
     )
 
 
-def credentials_from(args: argparse.Namespace, default_user: str) -> Credentials | None:
-    """Credentials in secure mode, None otherwise; a password is only ever read from a file."""
+def credentials_from(
+    args: argparse.Namespace, default_user: str, robot_id: str | None = None
+) -> Credentials | None:
+    """Credentials in secure mode, None otherwise; a password is only ever read from a file.
+
+    With robot_id, a service's default user is its robot's own identity where the secrets have one.
+    """
     if not (args.secure or args.user or args.password_file):
         return None
-    from upaa.services.shell.security import Credentials  # imports zenoh: not for `upaa --help`
+    from upaa.services.shell import security  # imports zenoh: not for `upaa --help`
 
-    return Credentials.from_file(args.user or default_user, args.password_file)
+    if robot_id is not None and not args.user:
+        default_user = security.service_identity(default_user, robot_id)
+    return security.Credentials.from_file(args.user or default_user, args.password_file)
 
 
 def cmd_secrets_init(args: argparse.Namespace) -> int:
@@ -36,12 +43,13 @@ def cmd_secrets_init(args: argparse.Namespace) -> int:
     from upaa.services.shell import security
 
     folder = Path(args.dir) if args.dir else security.secrets_dir()
+    robots = [r for r in (args.robots or "").split(",") if r]
     try:
         if args.if_missing:
-            security.ensure_secrets(folder)
+            security.ensure_secrets(folder, robots)
         else:
-            security.init_secrets(folder, force=args.force)
-    except (security.SecurityError, OSError) as exc:
+            security.init_secrets(folder, force=args.force, robots=robots)
+    except (security.SecurityError, OSError, ValueError) as exc:
         print(f"upaa secrets init: {exc}", file=sys.stderr)
         return 1
     names = ", ".join(f.name for f in security.secret_files(folder))
@@ -57,4 +65,7 @@ def add_parsers(sub: Any) -> None:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--force", action="store_true", help="replace existing credentials")
     mode.add_argument("--if-missing", action="store_true", help="keep existing credentials (exit 0)")
+    p.add_argument("--robots", metavar="R0,R1",
+                   help="several robots on one router: each robot's services get their own identities "
+                        "(<robot>.<service>), and each may act on its own robot only")  # fmt: skip
     p.set_defaults(handler=cmd_secrets_init)

@@ -19,6 +19,8 @@ TOOLS = {
     "hz": "measure a key's rate",
 }
 OPERATOR_TOOLS = ("kill", "reset")  # the operator's identity in secure mode; the rest observe
+FLEET_TOOLS = ("kill", "reset", "status")  # these take --robot all: every robot with a live service
+ALL_ROBOTS = "all"
 
 
 def status_table(rows) -> str:
@@ -71,20 +73,16 @@ def cmd_tool(args: argparse.Namespace) -> int:
 def run_tool(args: argparse.Namespace) -> int:
     from upaa.services.shell import client
 
-    ep, rid = args.router, args.robot
+    ep = args.router
     auth = credentials_from(args, "operator" if args.command in OPERATOR_TOOLS else "observer")
-    if args.command == "kill":
-        print(json.dumps(client.kill(ep, rid, reason=args.reason, auth=auth)._asdict()))
-    elif args.command == "reset":
-        print(json.dumps(client.reset(ep, rid, auth=auth)._asdict()))
-    elif args.command == "status":
-        rows = client.status(ep, rid, auth=auth)
-        print(json.dumps(status_objects(rows)) if args.json else status_table(rows))
-        if args.service == "router":  # the router accepted this session (and these credentials)
-            return 0
-        if args.service:
-            return 0 if any(r.service == args.service and r.alive for r in rows) else 1
-    elif args.command == "topics":
+    if args.command in FLEET_TOOLS:
+        robot_ids = client.robots(ep, auth=auth) if args.robot == ALL_ROBOTS else [args.robot]
+        if not robot_ids:
+            print(f"upaa {args.command}: no robot has a live service behind {ep}", file=sys.stderr)
+            return 1
+        return fleet_tool(args, robot_ids, auth)
+    rid = args.robot
+    if args.command == "topics":
         for row in client.topics(ep, rid, args.duration, auth=auth):
             print(f"{row.key:<48} {row.count:>8} {row.rate_hz:>9.1f} Hz")
     elif args.command == "echo":
@@ -96,6 +94,27 @@ def run_tool(args: argparse.Namespace) -> int:
         periods = f"mean {ms[0]}, min {ms[1]}, max {ms[2]}"
         print(f"{r.key}: {r.rate_hz:.1f} Hz over {r.count} messages (period {periods} ms)")
     return 0
+
+
+def fleet_tool(args: argparse.Namespace, robot_ids: list[str], auth) -> int:
+    """kill, reset and status for one robot or, with --robot all, for every robot on the network."""
+    from upaa.services.shell import client
+
+    ep, code, objects, tables = args.router, 0, [], []
+    for rid in robot_ids:
+        if args.command == "kill":
+            print(json.dumps({"robot": rid, **client.kill(ep, rid, reason=args.reason, auth=auth)._asdict()}))
+        elif args.command == "reset":
+            print(json.dumps({"robot": rid, **client.reset(ep, rid, auth=auth)._asdict()}))
+        else:
+            rows = client.status(ep, rid, auth=auth)
+            objects += [{"robot": rid, **obj} for obj in status_objects(rows)]
+            tables.append(f"robot {rid}\n{status_table(rows)}" if len(robot_ids) > 1 else status_table(rows))
+            if args.service and args.service != "router":  # router: it accepted this session
+                code = code or (0 if any(r.service == args.service and r.alive for r in rows) else 1)
+    if args.command == "status":
+        print(json.dumps(objects) if args.json else "\n\n".join(tables))
+    return code
 
 
 def add_parsers(sub: Any) -> None:

@@ -67,4 +67,5 @@ def scenario_sets(args: argparse.Namespace) -> list[str]:
 def add_router_args(p: argparse.ArgumentParser) -> None:
     """--router and --robot: which running system a tool talks to."""
     p.add_argument("--router", default=default_router(), help=ROUTER_HELP)
-    p.add_argument("--robot", default="r0", help="robot id (namespace upaa/<robot>/...)")
+    p.add_argument("--robot", default="r0",
+                   help="robot id (namespace upaa/<robot>/...); kill, reset, status take 'all'")  # fmt: skip

@@ -68,7 +68,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     try:
         announce = lambda system: print(f"upaa up: router on {system.endpoint}", file=sys.stderr)  # noqa: E731
         result = run_distributed(cfg, args.mode, progress, lowlatency=args.lowlatency, port=args.port,
-                                 on_start=announce, secure=args.secure)  # fmt: skip
+                                 on_start=announce, secure=args.secure, router=args.router)  # fmt: skip
     except UpError as exc:
         progress.done()
         print(f"upaa up: {exc}", file=sys.stderr)
@@ -87,7 +87,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from upaa.services.shell.router import main as router_main
 
         return router_main(args.port, lowlatency=args.lowlatency, listen=args.listen, secure=args.secure,
-                           users_file=args.users_file, acl_file=args.acl)  # fmt: skip
+                           users_file=args.users_file, acl_file=args.acl, links=tuple(args.link))  # fmt: skip
     from importlib import import_module
 
     import zenoh
@@ -100,10 +100,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             from upaa.services.robot.service import main_ur
 
             cfg = load_config(args.config, [*args.sets, 'robot.env="ur"'])
-            auth = credentials_from(args, "robot")
+            auth = credentials_from(args, "robot", cfg.robot.id)
             return main_ur(cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
         cfg = config_from(args)
-        auth = credentials_from(args, args.service)
+        auth = credentials_from(args, args.service, cfg.robot.id)
         node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
     except zenoh.ZError as exc:
         print(f"upaa run {args.service}: {zenoh_config.join_error(args.connect, exc)}", file=sys.stderr)
@@ -137,6 +137,8 @@ def add_parsers(sub: Any) -> None:
                         "tcp/router:7447)")  # fmt: skip
     p.add_argument("--users-file", help="router: user:password lines (default <secrets>/users.txt)")
     p.add_argument("--acl", help="router: access control (default: the one upaa ships)")
+    p.add_argument("--link", action="append", default=[], metavar="ENDPOINT",
+                   help="router: connect to this other router too (one per machine; repeatable)")  # fmt: skip
     add_auth_args(p, "the service name")
     add_config_args(p)
     p.set_defaults(handler=cmd_run)
@@ -149,6 +151,11 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--summary", metavar="FILE.json", help="write the summary JSON here")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (0: a free one)")
+    p.add_argument(
+        "--router",
+        metavar="ENDPOINT",
+        help="join this running router instead of starting one (several robots on one network)",
+    )
     p.add_argument("--secure", action="store_true",
                    help="usrpwd + access control on the router; every service a client of it")  # fmt: skip
     add_config_args(p)

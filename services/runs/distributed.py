@@ -232,16 +232,20 @@ class System:
     Leaving the context stops every child by its process group, robot first, even on error.
     secure: the router checks usrpwd (the secrets folder, shell/security.py, generated on first use)
     and the shipped access control, every service is a client of it with its own identity, and the
-    collector is the observer.
+    collector is the observer. router: join that running router instead of starting one (several
+    robots on one network); service_routers: a service's own router, e.g. {"robot": ...} for a robot
+    on another machine's router that is linked to the first.
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
-                 secure: bool = False) -> None:  # fmt: skip
+                 secure: bool = False, router: str | None = None,
+                 service_routers: dict[str, str] | None = None) -> None:  # fmt: skip
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
             cfg = replace(
                 cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
             )
         self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
+        self.router, self.service_routers = router, dict(service_routers or {})
         self.children: list[Child] = []
         self.session: zenoh.Session | None = None
         self.collector = RunCollector(cfg)
@@ -267,35 +271,43 @@ class System:
             raise UpError("this system has already been started")
         config = self.workdir / "config.toml"
         config.write_text(dump_toml(self.cfg))
-        port = self.port or zenoh_config.free_port()
-        if not port_is_free(port):
-            raise UpError(
-                f"port {port} on 127.0.0.1 is in use (another router?); pass --port 0 for a free one"
-            )
-        self.endpoint = zenoh_config.endpoint(port)
         secure = ["--secure"] if self.secure else []
         env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}  # merged into the file
         if self.secure:  # first use generates them; every child reads the same folder
             env[security.SECRETS_ENV] = str(security.ensure_secrets().resolve())
-        router = spawn("router", ["run", "router", "--listen", self.endpoint, *secure], self.workdir, env=env)
-        self.children.append(router)
-        try:
-            wait_for_line(router, "router listening", 30.0)
-        except ChildError as exc:
-            raise UpError(str(exc)) from None
+        if self.router:
+            self.endpoint = zenoh_config.check_endpoint(self.router)
+        else:
+            self.start_router(secure, env)
         usrpwd = self.credentials("observer").usrpwd() if self.secure else None
         # A peer (not secure): the services send to it directly instead of through the router, which
         # then forwards nothing at 500 Hz. Secure: a client, so the router's access control sees it.
         zmode = "client" if self.secure else "peer"
         self.session = zenoh.open(zenoh_config.build(zmode, connect=[self.endpoint], usrpwd=usrpwd))
         self._handles = self.collector.attach(self.session)
-        args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
+        args = ["--mode", self.mode, "--config", str(config), *secure]
         args += ["--lowlatency"] if self.lowlatency else []
         for name in START_ORDER:  # one at a time: peers that start together can miss each other
-            self.children.append(spawn(name, ["run", name, *args], self.workdir, env=env))
+            connect = ["--connect", self.service_routers.get(name, self.endpoint)]
+            self.children.append(spawn(name, ["run", name, *connect, *args], self.workdir, env=env))
             self.wait_alive(name, 60.0)
         pids = {c.name: c.proc.pid for c in self.children}
         self.procs = ProcessWindow({**pids, "recorder": os.getpid()})  # the recorder: this process
+
+    def start_router(self, secure: list[str], env: dict[str, str]) -> None:
+        """The embedded router on --port (0: a free one), until close()."""
+        port = self.port or zenoh_config.free_port()
+        if not port_is_free(port):
+            raise UpError(
+                f"port {port} on 127.0.0.1 is in use (another router?); pass --port 0 for a free one"
+            )
+        self.endpoint = zenoh_config.endpoint(port)
+        router = spawn("router", ["run", "router", "--listen", self.endpoint, *secure], self.workdir, env=env)
+        self.children.append(router)
+        try:
+            wait_for_line(router, "router listening", 30.0)
+        except ChildError as exc:
+            raise UpError(str(exc)) from None
 
     def wait_alive(self, name: str, timeout_s: float) -> None:
         """Until the service's liveliness token is seen (it declares it once it has subscribed)."""
@@ -398,9 +410,9 @@ def port_is_free(port: int) -> bool:
 
 def run_distributed(cfg: Config, mode: str = "lockstep", progress=None, lowlatency: bool = False,
                     timeout_s: float | None = None, port: int = 0, on_start=None,
-                    secure: bool = False) -> RunResult:  # fmt: skip
-    """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot."""
-    with System(cfg, mode, lowlatency, port, secure) as system:
+                    secure: bool = False, router: str | None = None) -> RunResult:  # fmt: skip
+    """Run the scenario over Zenoh: a router (or the one at router) and the four services."""
+    with System(cfg, mode, lowlatency, port, secure, router) as system:
         if on_start is not None:
             on_start(system)
         end = system.wait_for_end(progress, timeout_s)

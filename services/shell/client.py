@@ -17,6 +17,8 @@ from upaa.common.wire.messages import Kill, Message, Reset, Status
 from upaa.services.shell import zenoh_config
 from upaa.services.shell.security import Credentials
 
+ALIVE_ANY_ROBOT = "upaa/*/@alive/*"  # every service of every robot (`--robot all`)
+
 
 class TopicRow(NamedTuple):
     key: str
@@ -159,6 +161,13 @@ def status(
         )
         for n in names
     ]
+
+
+def robots(endpoint: str, timeout_s: float = 1.0, auth: Credentials | None = None) -> list[str]:
+    """The robot ids that have a live service on this network (a liveliness token), sorted."""
+    with zenoh_config.session(_client(endpoint, auth)) as s:
+        replies = s.liveliness().get(ALIVE_ANY_ROBOT, timeout=timeout_s)
+        return sorted({str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None})
 
 
 def _service_order(name: str) -> tuple[int, str]:

@@ -21,18 +21,22 @@ def main(
     secure: bool = False,
     users_file: str | None = None,
     acl_file: str | None = None,
+    links: tuple[str, ...] = (),
 ) -> int:
     """Run the router; print one ready line; return 0 after a signal.
 
     listen overrides tcp/127.0.0.1:port (docker compose: tcp/router:7447). secure turns on usrpwd
     with the users file and the access control file (defaults in services/shell/security.py); with
-    the default users file, the credentials are generated on first use.
+    the default users file, the credentials are generated on first use. links: other routers
+    this one connects to (one router per machine, linked: docs/deployment.md); not with secure.
     """
+    if secure and links:
+        raise SystemExit("router: --link is not supported with --secure (docs/deployment.md)")
     ep = zenoh_config.check_endpoint(listen) if listen else zenoh_config.endpoint(port)
     if secure and users_file is None:
         zenoh_security.ensure_secrets()  # first use: this installation's own random passwords
     security = zenoh_security.router_security(users_file, acl_file) if secure else {}
-    cfg = zenoh_config.build("router", [ep], lowlatency=lowlatency, lease_ms=lease_ms, **security)
+    cfg = zenoh_config.build("router", [ep], links, lowlatency=lowlatency, lease_ms=lease_ms, **security)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -40,7 +44,8 @@ def main(
             tune_process("router")  # on the hot path for its clients (docs/performance.md)
             if secure:
                 print(f"router: usrpwd from {security['usrpwd']['dictionary_file']}, access control on")
-            print(f"router listening on {ep}", flush=True)
+            linked = f", linked to {', '.join(links)}" if links else ""
+            print(f"router listening on {ep}{linked}", flush=True)
             while not stop.wait(0.5):
                 pass
     finally:

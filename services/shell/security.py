@@ -6,11 +6,15 @@ import fcntl
 import json
 import os
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from upaa.common.wire.keys import SERVICES
+from upaa.services.shell import fleet
 
 # The access control ships with the package; deploy/config/zenoh-acl.json5 is the operators' copy.
 DEFAULT_ACL = Path(__file__).resolve().with_name("zenoh-acl.json5")
@@ -19,7 +23,8 @@ DEFAULT_ACL = Path(__file__).resolve().with_name("zenoh-acl.json5")
 # checkout, git-ignored, as docker compose reads them).
 SECRETS_ENV = "UPAA_SECRETS_DIR"
 # One identity per service, plus a person who may kill and reset, and a read-only observer.
-IDENTITIES = ("robot", "controller", "supervisor", "estimator", "operator", "observer")
+PERSONS = ("operator", "observer")  # people, over every robot: kill and reset; watch
+IDENTITIES = (*SERVICES, *PERSONS)
 PASSWORD_BYTES = 32  # secrets.token_urlsafe(32): 256 random bits, 43 characters
 FILE_MODE, DIR_MODE = 0o600, 0o700  # only the installing user reads them
 
@@ -71,32 +76,53 @@ class Credentials:
         return {"user": self.user, "password": self.password}
 
 
+def identities_for(robots: Sequence[str] = ()) -> tuple[str, ...]:
+    """IDENTITIES; with robots, each robot's own four service identities (fleet.py) for the shared ones."""
+    if not robots:
+        return IDENTITIES
+    return (*fleet.identities(robots), *PERSONS)
+
+
 def secret_files(folder: Path) -> list[Path]:
-    """The files one installation's credentials consist of: every <identity>.password and users.txt."""
-    return [folder / f"{user}.password" for user in IDENTITIES] + [folder / "users.txt"]
+    """The files one installation's credentials consist of: every <identity>.password and users.txt.
+
+    The identities are those of the folder's users file when it has one, else the default set.
+    """
+    users = folder / "users.txt"
+    names = list(read_users(users)) if users.exists() else IDENTITIES
+    return [folder / f"{user}.password" for user in names] + [users]
 
 
-def init_secrets(folder: str | Path | None = None, force: bool = False) -> Path:
+def service_identity(service: str, robot_id: str) -> str:
+    """Who a service logs in as: its robot's own identity where the secrets have one, else the service."""
+    qualified = fleet.identity(robot_id, service)
+    return qualified if password_file(qualified).exists() else service
+
+
+def init_secrets(folder: str | Path | None = None, force: bool = False, robots: Sequence[str] = ()) -> Path:
     """Write a random password per identity and the router's users file from them; the folder.
 
-    The folder gets mode 0700 and every file 0600. Existing credentials are kept (SecurityError)
-    unless force: replacing them locks out every process started with the old ones.
+    robots: per-robot service identities (<robot>.<service>, see fleet.py) instead of the shared
+    ones. The folder gets mode 0700 and every file 0600. Existing credentials are kept
+    (SecurityError) unless force: replacing them locks out every process started with the old ones.
     """
     folder = Path(folder or secrets_dir())
-    present = [f.name for f in secret_files(folder) if f.exists()]
+    present = [f.name for f in {*secret_files(folder), *folder.glob("*.password")} if f.exists()]
     if present and not force:
-        raise SecurityError(f"{folder} already holds credentials ({', '.join(present)}); "
+        raise SecurityError(f"{folder} already holds credentials ({', '.join(sorted(present))}); "
                             "--force replaces them")  # fmt: skip
     folder.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
     folder.chmod(DIR_MODE)
-    passwords = {user: secrets.token_urlsafe(PASSWORD_BYTES) for user in IDENTITIES}
+    for old in folder.glob("*.password"):  # forced: no stale identity outlives the new users file
+        old.unlink()
+    passwords = {user: secrets.token_urlsafe(PASSWORD_BYTES) for user in identities_for(robots)}
     for user, password in passwords.items():
         _write_private(folder / f"{user}.password", f"{password}\n")
     _write_private(folder / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
     return folder
 
 
-def ensure_secrets(folder: str | Path | None = None) -> Path:
+def ensure_secrets(folder: str | Path | None = None, robots: Sequence[str] = ()) -> Path:
     """The credentials of first use: generated (init_secrets) unless every file is there already.
 
     Processes that start together take turns (a lock on the folder). A partial set is an error, never
@@ -109,7 +135,7 @@ def ensure_secrets(folder: str | Path | None = None) -> Path:
         fcntl.flock(fd, fcntl.LOCK_EX)
         present = [f.exists() for f in secret_files(folder)]
         if not any(present):
-            return init_secrets(folder)
+            return init_secrets(folder, robots=robots)
         if not all(present):
             raise SecurityError(f"{folder}: some credentials are missing; `upaa secrets init --force` "
                                 "makes a new set (restart every process afterwards)")  # fmt: skip
@@ -165,4 +191,8 @@ def router_security(users: str | Path | None, acl_file: str | Path | None) -> di
     users = Path(users or users_file()).resolve()
     if not read_users(users):
         raise SecurityError(f"{users}: no users")
-    return {"usrpwd": {"dictionary_file": str(users)}, "access_control": load_acl(acl_file or DEFAULT_ACL)}
+    acl = load_acl(acl_file or DEFAULT_ACL)
+    robots = fleet.robots_in(read_users(users))
+    if robots:  # per-robot identities: each robot's services may act on their own robot only
+        acl = fleet.scope_acl(acl, robots)
+    return {"usrpwd": {"dictionary_file": str(users)}, "access_control": acl}

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from upaa.common.wire.keys import SERVICES
 from upaa.services import cli
+from upaa.services.shell import fleet
 from upaa.services.shell import security as zs
 from upaa.services.shell import zenoh_config as zc
 
@@ -169,3 +171,37 @@ def test_upaa_secrets_init_says_where_never_what(tmp_path, capsys):
     assert zs.read_users(folder / "users.txt") == kept
     assert cli.main(["secrets", "init", "--dir", str(folder), "--force"]) == 0
     assert zs.read_users(folder / "users.txt") != kept
+
+
+def test_a_fleet_acl_scopes_each_robots_services_to_that_robot():
+    fleet_users = [*fleet.identities(["r0", "r1"]), "operator", "observer"]
+    acl = fleet.scope_acl(zs.load_acl(), fleet.robots_in(fleet_users))
+    for key, who in PUTS.items():
+        for robot in ("r0", "r1"):
+            want = {f"{robot}.{w}" if w in SERVICES else w for w in who}
+            assert allowed(acl, "put", f"upaa/{robot}/{key}") == want, key
+        assert allowed(acl, "put", f"upaa/r7/{key}") <= {"operator"}  # no robot's service outside its own
+    assert allowed(acl, "reply", "upaa/r1/robot/status") == {"r1.robot", "r1.controller", "r1.supervisor",
+                                                            "r1.estimator"}  # fmt: skip
+    assert set(fleet_users) <= allowed(acl, "declare_subscriber", "upaa/r0/robot/state")
+    zc.build("router", ["tcp/127.0.0.1:7447"], access_control=acl)  # zenoh accepts the scoped section
+
+
+def test_fleet_identities_name_their_robot():
+    assert fleet.identity("r1", "controller") == "r1.controller"
+    users = ["r1.controller", "r0.robot", "operator", "controller", "x.operator"]
+    assert fleet.robots_in(users) == ["r0", "r1"]
+    with pytest.raises(ValueError, match="service"):
+        fleet.identity("r1", "operator")
+    with pytest.raises(ValueError, match="robot_id"):
+        fleet.identity("r/1", "robot")
+
+
+def test_fleet_secrets_hold_every_robots_identities(tmp_path):
+    folder = zs.init_secrets(tmp_path, robots=["r0", "r1"])
+    users = zs.read_users(folder / "users.txt")
+    assert set(users) == {*fleet.identities(["r0", "r1"]), "operator", "observer"}
+    assert sorted(f.name for f in folder.iterdir()) == sorted(f.name for f in zs.secret_files(folder))
+    assert zs.ensure_secrets(folder) == folder  # the fleet set is complete: kept as it is
+    zs.init_secrets(folder, force=True)  # back to one robot: no fleet password is left behind
+    assert sorted(f.name for f in folder.glob("*.password")) == sorted(f"{u}.password" for u in zs.IDENTITIES)
