@@ -26,13 +26,18 @@ x-upaa: &upaa
     UPAA_ROUTER: ${UPAA_ROUTER:-tcp/router:7447}
     UPAA_ZENOH_DOCKER_HOSTS: router
     UPAA__ROBOT__ID: ${UPAA_ROBOT_ID:-r0}
+    UPAA_HEALTH_FILE: /tmp/upaa.health
   depends_on:
     secrets:
       condition: service_completed_successfully
     router:
       condition: service_healthy
 
+# Healthy while the process touches its health file (every second once it has joined and the router
+# still shows its token: services/shell/health.py). A shell `find` costs nothing next to the 500 Hz
+# loop; `upaa status` in every container every 5 s took about a quarter of a core (docs/deployment.md).
 x-health: &health
+  test: ["CMD-SHELL", "test -n \"$$(find \"$$UPAA_HEALTH_FILE\" -newermt '-5 seconds' 2>/dev/null)\""]
   interval: 5s
   timeout: 5s
   retries: 3
@@ -58,14 +63,13 @@ services:
     environment:
       UPAA_ROUTER: ${UPAA_ROUTER:-tcp/router:7447}
       UPAA_ZENOH_DOCKER_HOSTS: router
+      UPAA_HEALTH_FILE: /tmp/upaa.health
     restart: unless-stopped
     command: ["upaa", "run", "router", "--secure", "--users-file", "/var/lib/upaa/secrets/users.txt",
               "--acl", "/etc/upaa/zenoh-acl.json5"]
     healthcheck:
       <<: *health
       start_period: 20s
-      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "router",
-             "--user", "observer", "--password-file", "/var/lib/upaa/secrets/observer.password"]
 
   robot:
     <<: *upaa
@@ -74,8 +78,6 @@ services:
               "--user", "robot", "--password-file", "/var/lib/upaa/secrets/robot.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "robot",
-             "--user", "robot", "--password-file", "/var/lib/upaa/secrets/robot.password"]
 
   controller:
     <<: *upaa
@@ -84,8 +86,6 @@ services:
               "--user", "controller", "--password-file", "/var/lib/upaa/secrets/controller.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "controller",
-             "--user", "controller", "--password-file", "/var/lib/upaa/secrets/controller.password"]
 
   supervisor:
     <<: *upaa
@@ -94,8 +94,6 @@ services:
               "--user", "supervisor", "--password-file", "/var/lib/upaa/secrets/supervisor.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "supervisor",
-             "--user", "supervisor", "--password-file", "/var/lib/upaa/secrets/supervisor.password"]
 
   estimator:
     <<: *upaa
@@ -104,8 +102,6 @@ services:
               "--user", "estimator", "--password-file", "/var/lib/upaa/secrets/estimator.password"]
     healthcheck:
       <<: *health
-      test: ["CMD", "upaa", "status", "--robot", "${UPAA_ROBOT_ID:-r0}", "--service", "estimator",
-             "--user", "estimator", "--password-file", "/var/lib/upaa/secrets/estimator.password"]
 
 volumes:
   # users.txt and one <identity>.password each, 0600, owned by the image's user (docs/deployment.md).

@@ -15,14 +15,14 @@ _VAR = re.compile(r"\$\{([A-Z_][A-Z0-9_]*):-([^}]*)\}")
 
 
 def interpolate(text: str, environ: dict[str, str] | None = None) -> str:
-    """Compose's ${NAME:-default} (the only form the file may use), from environ or the default."""
+    """Compose's ${NAME:-default} (the only form the file may use), from environ or the default; `$$`
+    is a literal `$` (the healthcheck's shell line)."""
     env = {} if environ is None else environ
-    out = _VAR.sub(lambda m: env.get(m.group(1)) or m.group(2), text)
-    if "$" in out:
-        raise ValueError(
-            f"unsupported interpolation left in docker-compose.yml: {out[out.index('$') :][:40]}"
-        )
-    return out
+    parts = [_VAR.sub(lambda m: env.get(m.group(1)) or m.group(2), part) for part in text.split("$$")]
+    left = next((p for p in parts if "$" in p), None)
+    if left is not None:
+        raise ValueError(f"unsupported interpolation in docker-compose.yml: {left[left.index('$') :]:.40}")
+    return "$".join(parts)
 
 
 def load(environ: dict[str, str] | None = None) -> dict[str, Any]:

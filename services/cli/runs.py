@@ -24,6 +24,7 @@ from upaa.services.cli.options import (
     listed_faults,
     scenario_sets,
 )
+from upaa.services.shell.health import HEALTH_ENV
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -87,7 +88,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         from upaa.services.shell.router import main as router_main
 
         return router_main(args.port, lowlatency=args.lowlatency, listen=args.listen, secure=args.secure,
-                           users_file=args.users_file, acl_file=args.acl, links=tuple(args.link))  # fmt: skip
+                           users_file=args.users_file, acl_file=args.acl, links=tuple(args.link),
+                           health_file=args.health_file)  # fmt: skip
     from importlib import import_module
 
     import zenoh
@@ -105,6 +107,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = config_from(args)
         auth = credentials_from(args, args.service, cfg.robot.id)
         node = Node(args.service, cfg, args.connect, args.mode, lowlatency=args.lowlatency, auth=auth)
+        node.health_file = args.health_file
     except zenoh.ZError as exc:
         print(f"upaa run {args.service}: {zenoh_config.join_error(args.connect, exc)}", file=sys.stderr)
         return 1
@@ -139,6 +142,12 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--acl", help="router: access control (default: the one upaa ships)")
     p.add_argument("--link", action="append", default=[], metavar="ENDPOINT",
                    help="router: connect to this other router too (one per machine; repeatable)")  # fmt: skip
+    p.add_argument(
+        "--health-file",
+        default=os.environ.get(HEALTH_ENV),
+        metavar="PATH",
+        help=f"touch PATH every second while joined (${HEALTH_ENV}; container healthchecks)",
+    )
     add_auth_args(p, "the service name")
     add_config_args(p)
     p.set_defaults(handler=cmd_run)

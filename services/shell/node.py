@@ -19,6 +19,7 @@ from upaa.common.wire import codec
 from upaa.common.wire.keys import SERVICES, Keys
 from upaa.common.wire.messages import Lifecycle, Message, Status
 from upaa.services.shell import procstat, zenoh_config
+from upaa.services.shell.health import HealthFile
 from upaa.services.shell.realtime import tune_process
 from upaa.services.shell.rejects import RateLimitedLog, try_decode
 from upaa.services.shell.security import Credentials
@@ -209,6 +210,8 @@ class Node:
         return sum(b.count for b in self.bad.values()) + self.extra_rejected
 
     extra_rejected = 0
+    health_file: str | None = None  # `--health-file`: touched while this service's token is seen
+    _health: HealthFile | None = None
 
     # -- peers --------------------------------------------------------------------------------
     def alive(self) -> set[str]:
@@ -236,6 +239,8 @@ class Node:
         self.wait_for_peers()
         tune_process(self.service, self.mode == "realtime")  # links up: real-time from here
         self._cpu_since = (time.monotonic(), time.process_time())
+        if self.health_file:  # joined: healthy while the router still shows this service's token
+            self._health = HealthFile(self.health_file, lambda: self.service in self.alive()).start()
 
     def wait_for_peers(self, timeout_s: float = PEERS_WAIT_S) -> None:
         """READY: every other service is alive and runs the same configuration as this one."""
@@ -289,6 +294,8 @@ class Node:
         signal.signal(signal.SIGTERM, on_signal)
 
     def close(self) -> None:
+        if self._health is not None:
+            self._health.close()
         for closer in reversed(self.closers):
             with contextlib.suppress(Exception):
                 closer()

@@ -9,6 +9,7 @@ import threading
 
 from upaa.services.shell import security as zenoh_security
 from upaa.services.shell import zenoh_config
+from upaa.services.shell.health import HealthFile
 from upaa.services.shell.realtime import tune_process
 
 
@@ -22,6 +23,7 @@ def main(
     users_file: str | None = None,
     acl_file: str | None = None,
     links: tuple[str, ...] = (),
+    health_file: str | None = None,
 ) -> int:
     """Run the router; print one ready line; return 0 after a signal.
 
@@ -29,6 +31,7 @@ def main(
     with the users file and the access control file (defaults in services/shell/security.py); with
     the default users file, the credentials are generated on first use. links: other routers
     this one connects to (one router per machine, linked: docs/deployment.md); not with secure.
+    health_file: touched every second while it listens (container healthchecks, shell/health.py).
     """
     if secure and links:
         raise SystemExit("router: --link is not supported with --secure (docs/deployment.md)")
@@ -46,8 +49,12 @@ def main(
                 print(f"router: usrpwd from {security['usrpwd']['dictionary_file']}, access control on")
             linked = f", linked to {', '.join(links)}" if links else ""
             print(f"router listening on {ep}{linked}", flush=True)
-            while not stop.wait(0.5):
-                pass
+            health = HealthFile(health_file, lambda: True).start() if health_file else None
+            try:
+                stop.wait()
+            finally:
+                if health is not None:
+                    health.close()
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

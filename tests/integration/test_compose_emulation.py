@@ -36,8 +36,9 @@ def python_argv(argv: list[str]) -> list[str]:
 
 
 def healthy(check: list[str], env: dict[str, str]) -> bool:
-    assert check[0] == "CMD"
-    done = subprocess.run(python_argv(check[1:]), cwd=REPO, env=env, capture_output=True, timeout=60)
+    """The compose healthcheck's shell line, as the container runs it."""
+    assert check[0] == "CMD-SHELL"
+    done = subprocess.run(["sh", "-c", check[1]], env=env, capture_output=True, timeout=60)
     return done.returncode == 0
 
 
@@ -76,7 +77,8 @@ def compose_push(compose: dict, secrets: Path) -> Limits | None:
         assert done.returncode == 0, done.stderr  # service_completed_successfully: the others may start
         router = services["router"]
         assert router["depends_on"] == {"secrets": {"condition": "service_completed_successfully"}}
-        env = child_env(router, SHORT, hosts)
+        health = {n: {"UPAA_HEALTH_FILE": str(secrets.parent / f"{n}.health")} for n in services}  # one each
+        env = child_env(router, {**SHORT, **health["router"]}, hosts)
         children["router"] = procs.start(python_argv(localize(router["command"], hosts, secrets)), env=env)
         check = localize(router["healthcheck"]["test"], hosts, secrets)
         wait_healthy("router", check, env, children["router"], 60)
@@ -94,7 +96,9 @@ def compose_push(compose: dict, secrets: Path) -> Limits | None:
                 "router": {"condition": "service_healthy"},
             }
             argv = python_argv(localize(services[name]["command"], hosts, secrets))
-            children[name] = procs.start(argv, env=child_env(services[name], SHORT, hosts))
+            children[name] = procs.start(
+                argv, env=child_env(services[name], {**SHORT, **health[name]}, hosts)
+            )
         end, deadline = None, time.monotonic() + 240
         while end is None:
             end = rec.end_tick(nominal_duration_s(cfg.task), max_ticks(cfg))
@@ -107,7 +111,8 @@ def compose_push(compose: dict, secrets: Path) -> Limits | None:
         assert rec.progress_fields()["box_travel_m"] > 0.05  # the box moved (0.2 m push: about 0.09 m)
         for name in ("robot", "controller", "supervisor", "estimator"):
             check = localize(services[name]["healthcheck"]["test"], hosts, secrets)
-            assert healthy(check, child_env(services[name], SHORT, hosts)), f"{name}'s healthcheck failed"
+            env = child_env(services[name], {**SHORT, **health[name]}, hosts)
+            assert healthy(check, env), f"{name}'s healthcheck failed"
         del handles
         return None
     finally:

@@ -73,12 +73,10 @@ def test_command_and_healthcheck_are_valid_upaa_commands(compose, name, monkeypa
     else:
         assert args.user == name and args.mode == "realtime"
         assert zenoh_config.check_endpoint(args.connect) == "tcp/router:7447"
+    # healthy while the process touches its health file: the path from the environment, for both
+    assert args.health_file == env["UPAA_HEALTH_FILE"] and args.health_file.startswith("/tmp/")
     check = svc["healthcheck"]["test"]
-    assert check[0] == "CMD"
-    health = parse(check[1:], env, monkeypatch)
-    assert (health.command, health.service, health.router) == ("status", name, "tcp/router:7447")
-    assert health.robot == load_config(environ=env).robot.id
-    assert health.user and health.password_file
+    assert check[0] == "CMD-SHELL" and '"$UPAA_HEALTH_FILE"' in check[1] and "-newermt" in check[1]
 
 
 def test_the_router_address_defaults_to_loopback_without_the_environment(monkeypatch):
@@ -170,16 +168,13 @@ def test_every_referenced_file_exists(compose, generated):
     for name in LONG_RUNNING:
         svc = compose["services"][name]
         assert (REPO / svc["volumes"][0].split(":")[0]).is_dir()
-        argv = svc["command"] + svc["healthcheck"]["test"]
-        paths = [a for a in argv if a.startswith("/")]
+        paths = [a for a in svc["command"] if a.startswith("/")]
         assert paths, name
         for path in paths:
             local = local_path(path, generated)
             assert local is not None and local.is_file(), f"{name}: {path} -> {local}"
         if name != "router":  # each service logs in with its own identity
-            assert [p for p in paths if p.startswith(SECRETS_MOUNT)] == [
-                f"{SECRETS_MOUNT}/{name}.password"
-            ] * 2
+            assert [p for p in paths if p.startswith(SECRETS_MOUNT)] == [f"{SECRETS_MOUNT}/{name}.password"]
 
 
 def test_every_environment_variable_is_consumed(compose):
