@@ -95,6 +95,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     from upaa.services.shell import zenoh_config
     from upaa.services.shell.node import Node
 
+    if args.as_ur:
+        if args.service != "robot":
+            print("upaa run: --as-ur is for the robot stand-in only", file=sys.stderr)
+            return 2
+        from upaa.services.robot.ur_standin import main as as_ur_main
+
+        return as_ur_main(config_from(args))
     try:
         if args.service == "robot-ur":  # the robot service on a real UR10e: robot.env = "ur", always
             from upaa.services.robot.service import main_ur
@@ -132,6 +139,9 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--port", type=int, default=7447, help="router: the port to listen on (127.0.0.1)")
     p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh's low-latency transport")
+    p.add_argument("--as-ur", action="store_true",
+                   help="robot: the stand-in as a bare simulated UR on 127.0.0.1 (RTDE 30004, dashboard "
+                        "29999, script port 30003), no Zenoh; for `upaa run robot-ur`")  # fmt: skip
     p.add_argument("--listen", default=os.environ.get(ROUTER_ENV),
                    help=f"router: listen endpoint instead of --port (default ${ROUTER_ENV}; docker: "
                         "tcp/router:7447)")  # fmt: skip

@@ -11,7 +11,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from upaa.common.wire.messages import RobotState
@@ -38,9 +38,23 @@ class RtdeServerCounters:
     requests: int = 0
     packets_sent: int = 0
     packets_dropped: int = 0  # 'U' packets skipped for a slow reader (a UR skips them too)
-    inputs_received: int = 0  # client 'U' packets for an input recipe (accepted, not applied)
+    inputs_received: int = 0  # client 'U' packets for an input recipe (applied only through on_inputs)
     bad_states: int = 0  # published states that did not serialize (skipped)
     last_garbage: str = ""
+
+
+@dataclass(frozen=True)
+class InputRecipe:
+    names: tuple[str, ...]
+    packer: struct.Struct  # recipe id, then the fields
+    vectors: tuple[int, ...]  # each field's value count (1: a scalar)
+
+    def values(self, payload: bytes) -> dict[str, object]:
+        flat, out, i = self.packer.unpack(payload)[1:], {}, 0
+        for name, count in zip(self.names, self.vectors, strict=True):
+            out[name] = flat[i] if count == 1 else tuple(flat[i : i + count])
+            i += count
+        return out
 
 
 @dataclass(eq=False)
@@ -51,9 +65,10 @@ class _Client:
     out: bytearray = field(default_factory=bytearray)
     partial_since: float | None = None
     want_write: bool = False
-    next_id: int = 1
+    next_out_id: int = 1  # a UR numbers output and input recipes separately, each from 1: ur_rtde's
+    next_in_id: int = 1  # control interface sends its inputs as recipes 1..N after its output setup
     recipe: Recipe | None = None
-    inputs: dict[int, tuple[tuple[str, ...], int]] = field(default_factory=dict)  # id -> (names, size)
+    inputs: dict[int, InputRecipe] = field(default_factory=dict)
     started: bool = False
     last_state: RobotState | None = None
     last_ts: float = -math.inf
@@ -78,14 +93,18 @@ class RtdeServer:
         keepalive_s: float = 0.5,
         partial_timeout_s: float = 1.0,
         max_out_bytes: int = 256 * 1024,
+        on_inputs: Callable[[dict[str, object]], None] | None = None,
     ) -> None:
+        """on_inputs: called in the server thread with each 'U' input packet's {name: value}."""
         if not ipaddress.ip_address(host).is_loopback:
             raise ValueError(f"the RTDE server binds loopback only, got {host!r}")
         self.counters = RtdeServerCounters()
         self.version = tuple(int(v) for v in controller_version)
         self.max_clients, self.keepalive_s = max_clients, keepalive_s
         self.partial_timeout_s, self.max_out = partial_timeout_s, max_out_bytes
+        self.on_inputs = on_inputs
         self._latest: RobotState | None = None
+        self._registers: Mapping[str, object] = {}
         self._clients: dict[socket.socket, _Client] = {}
         self._inputs_in_use: dict[str, _Client] = {}
         self._closing = threading.Event()
@@ -103,9 +122,11 @@ class RtdeServer:
         self._thread.start()
 
     # -- the robot's side -----------------------------------------------------------------------
-    def publish(self, state: RobotState) -> None:
-        """Hand the newest state to the server thread (kept by reference: do not mutate its arrays)."""
-        self._latest = state
+    def publish(self, state: RobotState, registers: Mapping[str, object] | None = None) -> None:
+        """Hand the newest state to the server thread (kept by reference: do not mutate its arrays).
+
+        registers: output values served instead of the state's (a simulated UR's output registers)."""
+        self._latest, self._registers = state, registers or {}
         with contextlib.suppress(OSError):  # a wake-up is already pending, or the server is closed
             self._wake_w.send(b"\0")
 
@@ -275,7 +296,7 @@ class RtdeServer:
             self._sel.modify(client.sock, events, client)
 
     def _stream(self) -> None:
-        state = self._latest
+        state, registers = self._latest, self._registers
         if state is None:
             return
         now = time.monotonic()
@@ -294,7 +315,7 @@ class RtdeServer:
                 continue
             client.last_state, client.last_ts, client.last_send = state, state.timestamp, now
             try:
-                packet = recipe.packet(state)
+                packet = recipe.packet(state, registers)
             except (struct.error, TypeError, ValueError, OverflowError) as exc:
                 self.counters.bad_states += 1
                 log.warning("RTDE: state seq %s does not serialize: %s", state.seq, exc)
@@ -323,7 +344,7 @@ class RtdeServer:
         types = [OUTPUTS[n][0] if n in OUTPUTS else "NOT_FOUND" for n in names]
         recipe_id = 0
         if "NOT_FOUND" not in types:
-            recipe_id = self._new_id(client)
+            recipe_id = self._new_id(client, "out")
             client.recipe = output_recipe(recipe_id, names, min(frequency, MAX_FREQUENCY_HZ))
         return bytes([recipe_id]) + ",".join(types).encode()
 
@@ -337,9 +358,10 @@ class RtdeServer:
             )
         recipe_id = 0
         if all(t in FORMATS for t in types):
-            recipe_id = self._new_id(client)
-            size = struct.calcsize(">B" + "".join(FORMATS[t] for t in types))
-            client.inputs[recipe_id] = (tuple(names), size)
+            recipe_id = self._new_id(client, "in")
+            packer = struct.Struct(">B" + "".join(FORMATS[t] for t in types))
+            counts = tuple(int(FORMATS[t][:-1] or 1) for t in types)  # "6d": 6 values
+            client.inputs[recipe_id] = InputRecipe(tuple(names), packer, counts)
             self._inputs_in_use.update(dict.fromkeys(names, client))
         return bytes([recipe_id]) + ",".join(types).encode()
 
@@ -359,19 +381,23 @@ class RtdeServer:
 
     def _on_data(self, client: _Client, payload: bytes) -> None:
         recipe = client.inputs.get(payload[0]) if payload else None
-        if recipe is None or len(payload) != recipe[1]:
+        if recipe is None or len(payload) != recipe.packer.size:
             raise _Garbage("'U' for no input recipe of this client, or of the wrong size")
         self.counters.inputs_received += 1
+        if self.on_inputs is not None:
+            self.on_inputs(recipe.values(payload))
         return None
 
     def _on_text(self, client: _Client, payload: bytes) -> None:
         return None  # a client's log message: accepted and ignored
 
-    def _new_id(self, client: _Client) -> int:
-        if client.next_id > 255:
+    def _new_id(self, client: _Client, side: str) -> int:
+        attr = f"next_{side}_id"
+        recipe_id = getattr(client, attr)
+        if recipe_id > 255:
             raise _Garbage("more than 255 recipes")
-        client.next_id += 1
-        return client.next_id - 1
+        setattr(client, attr, recipe_id + 1)
+        return recipe_id
 
     _HANDLERS: dict[int, Callable[[RtdeServer, _Client, bytes], bytes | None]] = {
         ord("V"): _on_version,

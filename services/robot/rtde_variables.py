@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -140,7 +140,7 @@ def _output_table() -> dict[str, tuple[str, Getter]]:
 
 
 def _input_table() -> dict[str, str]:
-    """The input names accepted by 'I' (values are accepted and not applied to the stand-in)."""
+    """The input names accepted by 'I' (the values reach only the server's on_inputs, a simulated UR)."""
     t = {
         "speed_slider_mask": "UINT32",
         "speed_slider_fraction": "DOUBLE",
@@ -181,10 +181,11 @@ class Recipe:
     getters: tuple[tuple[Getter, bool], ...]  # (getter, is_vector)
     period_s: float  # 1 / frequency, on the robot clock
 
-    def packet(self, s: RobotState) -> bytes:
+    def packet(self, s: RobotState, registers: Mapping[str, Any] | None = None) -> bytes:
+        """registers: values served by name instead of the state's getter (a simulated UR's registers)."""
         values: list[Any] = [self.recipe_id]
-        for get, vector in self.getters:
-            v = get(s)
+        for name, (get, vector) in zip(self.names, self.getters, strict=True):
+            v = registers[name] if registers and name in registers else get(s)
             values.extend(v) if vector else values.append(v)
         body = self.packer.pack(*values)
         return HEADER.pack(HEADER.size + len(body), ord("U")) + body

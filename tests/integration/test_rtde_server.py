@@ -313,12 +313,12 @@ def test_handshake_replies_one_per_request(server: RtdeServer) -> None:
         c.send("O", struct.pack(">d", 125.0) + b"timestamp,actual_q,joint_mode,robot_mode,payload_cog,")
         assert c.read() == ("O", b"\x01DOUBLE,VECTOR6D,VECTOR6INT32,INT32,VECTOR3D")
         c.send("I", b"input_int_register_24,speed_slider_fraction")
-        assert c.read() == ("I", b"\x02INT32,DOUBLE")
+        assert c.read() == ("I", b"\x01INT32,DOUBLE")
         d.send("I", b"input_int_register_24,nope")
         assert d.read() == ("I", b"\x00IN_USE,NOT_FOUND")
         d.send("S")
         assert d.read() == ("S", b"\x00")  # no recipe yet
-        c.send("U", struct.pack(">Bid", 2, 7, 0.5))  # input data: no reply
+        c.send("U", struct.pack(">Bid", 1, 7, 0.5))  # input recipes count from 1, apart from outputs
         c.send("S")
         assert c.read() == ("S", b"\x01")
         with publishing(server, synthetic):

@@ -1,0 +1,155 @@
+"""`upaa run robot --as-ur`: the MuJoCo stand-in as a bare simulated UR (RTDE, dashboard, script port)."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import signal
+import sys
+import threading
+
+from upaa.common.config import Config
+from upaa.common.wire.messages import (
+    ROBOT_MODE_RUNNING,
+    RUNTIME_PLAYING,
+    RUNTIME_STOPPED,
+    SAFETY_MODE_PROTECTIVE_STOP,
+    RobotState,
+)
+from upaa.services.robot import ur_ports
+from upaa.services.robot.core import RtdeCore
+from upaa.services.robot.rtde_server import RtdeServer
+from upaa.services.robot.ur_script import ControlScript
+
+log = logging.getLogger("upaa.robot.as-ur")
+
+RTDE_PORT = 30004  # fixed in ur_rtde 1.6.5
+POLYSCOPE = (5, 20, 0, 0)  # the RTDE server's controller version, also the dashboard's PolyScope version
+SERIAL = "20255300001"  # a made-up e-Series serial number
+UNLOCK_REFUSED = (
+    "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop "
+    "before unlocking"
+)
+
+
+class SimulatedUr:
+    """RtdeCore driven as a UR controller drives its arm: ur_rtde's control script (ur_script.py) acts on
+    the core once a cycle, the dashboard reads and unlocks it; one lock orders the cycle and the dashboard."""
+
+    def __init__(self, core: RtdeCore) -> None:
+        self.core = core
+        self.script = ControlScript(core.dt)
+        self.lock = threading.Lock()
+        self.inputs: collections.deque[dict[str, object]] = collections.deque()  # from the RTDE thread
+        self.programs: collections.deque[str] = collections.deque()  # from the script port
+        self.state = core.reset()
+
+    # -- one controller cycle --------------------------------------------------------------------
+    def tick(self) -> RobotState:
+        with self.lock:
+            while self.programs:
+                program = self.programs.popleft()
+                if self.core.protective:  # a UR does not start a program while protective stopped
+                    continue
+                if not self.script.load(program):
+                    log.warning("script port: not ur_rtde's control script, not run (%d B)", len(program))
+            while self.inputs:
+                self.script.write(self.inputs.popleft())
+            was_running = self.script.running
+            cycle = self.script.cycle(self.core.seq)
+            if cycle.protective:
+                self.core.protective_stop()
+            if cycle.stop_a is not None:
+                self.core.speed_stop(cycle.stop_a)
+            state = self.core.tick(cycle.speedj, self.script.running, False)
+            if self.core.protective:
+                self.script.stop("protective stop")  # the program stops with the arm
+            if was_running and not self.script.running:
+                log.info("program stopped at t=%.3f s (%s); last command register write at t=%.3f s",
+                         self.script.seq * self.core.dt, self.script.stop_reason,
+                         self.script.kick_seq * self.core.dt)  # fmt: skip
+            runtime = RUNTIME_PLAYING if self.script.running else RUNTIME_STOPPED
+            self.state = dataclasses.replace(state, runtime_state=runtime)
+            return self.state
+
+    # -- the dashboard ---------------------------------------------------------------------------
+    def answer(self, line: str) -> str:
+        """A UR10e e-Series dashboard server's reply to one command line (the subset ur_rtde uses)."""
+        cmd = line.strip()
+        with self.lock:
+            s, running = self.state, self.script.running
+            if cmd == "unlock protective stop":
+                return self._unlock()
+            if cmd == "stop":
+                if not running:
+                    return "Failed to execute: stop"
+                self.script.stop("dashboard stop")
+                return "Stopped"
+        fixed = {
+            "PolyscopeVersion": "URSoftware {}.{}.{}.{} (stand-in)".format(*POLYSCOPE),
+            "get serial number": SERIAL,
+            "get robot model": "UR10",
+            "is in remote control": "true",
+            "robotmode": "Robotmode: " + ("RUNNING" if s.robot_mode == ROBOT_MODE_RUNNING else "IDLE"),
+            "safetymode": "Safetymode: " + _safety(s),
+            "safetystatus": "Safetystatus: " + _safety(s),
+            "programState": ("PLAYING" if running else "STOPPED") + " <unnamed>",
+            "running": f"Program running: {str(running).lower()}",
+            "close popup": "closing popup",
+            "close safety popup": "closing safety popup",
+            "quit": "Disconnected",
+        }
+        if cmd in fixed:
+            return fixed[cmd]
+        if cmd.startswith("addToLog"):
+            return "Added log message"
+        return f"could not understand: '{cmd}'"
+
+    def _unlock(self) -> str:
+        if not self.core.protective:
+            return "Cannot unlock protective stop: robot is not protective stopped"
+        return "Protective stop releasing" if self.core.unlock_protective_stop() else UNLOCK_REFUSED
+
+
+def _safety(s: RobotState) -> str:
+    return "PROTECTIVE_STOP" if s.safety_mode == SAFETY_MODE_PROTECTIVE_STOP else "NORMAL"
+
+
+def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
+    """Run the simulated UR until stop is set; RTDE on 30004, dashboard on 29999, script port 30003."""
+    from upaa.services.robot.sim import make_plant
+    from upaa.services.shell.realtime import Deadline
+
+    core = RtdeCore(make_plant(cfg), cfg)
+    if core.n != 6:
+        print(f"upaa run robot --as-ur: a UR has 6 joints; robot.env={cfg.robot.env!r} has {core.n}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    ur = SimulatedUr(core)
+    servers: list = []
+    try:
+        rtde = RtdeServer(host, RTDE_PORT, controller_version=POLYSCOPE, on_inputs=ur.inputs.append)
+        servers.append(rtde)
+        servers.append(ur_ports.dashboard_server(ur, host))
+        servers.append(ur_ports.script_server(ur.programs.append, host))
+        log.info("simulated UR on %s: RTDE %d, dashboard %d, script %d", host, RTDE_PORT,
+                 ur_ports.DASHBOARD_PORT, ur_ports.SCRIPT_PORT)  # fmt: skip
+        clock = Deadline(cfg.robot.dt_s)
+        while not stop.is_set():
+            clock.wait()
+            rtde.publish(ur.tick(), ur.script.outputs())
+    except OSError as exc:
+        print(f"upaa run robot --as-ur: cannot serve on {host}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for server in reversed(servers):
+            server.close()
+    return 0
+
+
+def main(cfg: Config) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return serve(cfg, stop)
