@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import socket
 import struct
 from collections.abc import Callable, Sequence
@@ -13,7 +14,14 @@ import numpy as np
 
 from upaa.common.config import Config
 from upaa.common.model import ur10e
-from upaa.common.wire.messages import ROBOT_MODE_RUNNING, RobotState, SafetyCodes, SpeedJ
+from upaa.common.wire.messages import (
+    ROBOT_MODE_RUNNING,
+    RUNTIME_PLAYING,
+    SAFETY_MODE_PROTECTIVE_STOP,
+    RobotState,
+    SafetyCodes,
+    SpeedJ,
+)
 from upaa.services.robot.contract import (
     MOVING_SAFETY_MODES,
     SpeedjContract,
@@ -30,6 +38,7 @@ N_JOINTS = 6
 # ur_rtde rejects joint speeds above 3.14 rad/s (docs/ur10e.md, "speedj").
 QD_MAX = np.minimum(ur10e.QD_MAX, 3.14)
 STILL_QD = 1e-3  # [rad/s] a measured joint speed below this counts as standing still
+RETRY_S = 1.0  # [s] between dashboard unlocks and script uploads while a reset waits
 RECEIVE_VARIABLES = (
     "timestamp",
     "actual_q",
@@ -58,6 +67,14 @@ class ControlInterface(Protocol):
     def isConnected(self) -> bool: ...
     def stopScript(self) -> None: ...
     def disconnect(self) -> None: ...
+    def reuploadScript(self) -> bool: ...
+
+
+class DashboardInterface(Protocol):
+    """The part of ur_rtde's DashboardClient the adapter uses."""
+
+    def unlockProtectiveStop(self) -> None: ...  # raises while the UR refuses (5 s after the stop)
+    def disconnect(self) -> None: ...
 
 
 class ReceiveInterface(Protocol):
@@ -81,6 +98,8 @@ class ReceiveInterface(Protocol):
 class UrCounters(SpeedjCounters):
     ur_stops: int = 0  # the UR's own safety system stopped the arm
     control_errors: int = 0  # ur_rtde refused a call (returned False)
+    unlock_refusals: int = 0  # the UR's dashboard refused to unlock its protective stop
+    script_uploads: int = 0  # ur_rtde's control script sent again after the program had stopped
 
 
 class UrReading(NamedTuple):
@@ -98,37 +117,51 @@ class UrAdapter:
     """tick(cmd, enabled, veto) -> RobotState, as RtdeCore, for a real UR10e.
 
     - speedJ is sent only while enabled (armed, fresh heartbeat), not latched, and robot_mode RUNNING;
-    - a veto, or the UR's own stop (safety_mode not NORMAL/REDUCED), latches a protective stop:
-      speedStop at robot.protective_stop_decel, and no motion until unlock_protective_stop();
+    - a veto, or the UR's own stop (safety_mode not NORMAL/REDUCED, or its program stopped), latches
+      a protective stop: speedStop at robot.protective_stop_decel, and no motion until
+      unlock_protective_stop(), which also unlocks the UR through its dashboard and restarts the script;
     - disabling, or no accepted command for robot.watchdog_ms, sends speedStop;
-    - ur_rtde's watchdog (robot.ur_watchdog_hz) is set at construction and kicked every tick, so a
-      dead process stops the arm.
+    - ur_rtde's watchdog (robot.ur_watchdog_hz) is set by reset(), right before the shell's first tick,
+      and kicked on every tick that wrote no command (a command is a kick; a kick after it in the same
+      controller cycle would overwrite it), so a dead process stops the arm.
     The shell paces the ticks (500 Hz); tick() itself never sleeps.
     """
 
-    def __init__(self, control: ControlInterface, receive: ReceiveInterface, cfg: Config) -> None:
-        self.control, self.receive, self.cfg = control, receive, cfg
+    def __init__(self, control: ControlInterface, receive: ReceiveInterface, cfg: Config,
+                 dashboard: DashboardInterface | None = None) -> None:  # fmt: skip
+        self.control, self.receive, self.cfg, self.dashboard = control, receive, cfg, dashboard
         self.n, self.dt, self.qd_max = N_JOINTS, cfg.robot.dt_s, QD_MAX.copy()
         self.watchdog_hz = cfg.robot.ur_watchdog_hz
         self.counters = UrCounters()
         self.contract = SpeedjContract(self.n, self.qd_max, cfg.robot, self.counters)
         self.latch = StopLatch(cfg.robot)
-        if not control.setWatchdog(self.watchdog_hz):
-            raise UrConnectionError(f"ur_rtde refused setWatchdog({self.watchdog_hz})")
-        self.reset()
+        self.watchdog_set, self.wrote, self.retry_t = False, False, -math.inf
+        self._restart()
 
     @property
     def protective(self) -> bool:
         return self.latch.latched
 
     def reset(self) -> RobotState:
-        """Stop any motion and restart the tick count; a latched stop stays latched."""
+        """Stop any motion, restart the tick count and set the watchdog; a latched stop stays latched.
+
+        The shell calls it right before its first tick: a watchdog set earlier (at connect, before
+        joining Zenoh) would stop the UR's program before the loop ever kicked it."""
+        self._restart()
+        self._set_watchdog()
+        return self.state()
+
+    def _restart(self) -> None:
         self.seq, self.moving = 0, True  # unknown motion: the first stop is always sent
         self.contract.forget()
         self.reading = self._read()
         self.t = self.reading.timestamp
         self._stop(self.cfg.robot.protective_stop_decel)
-        return self.state()
+
+    def _set_watchdog(self) -> None:
+        if not self.control.setWatchdog(self.watchdog_hz):
+            raise UrConnectionError(f"ur_rtde refused setWatchdog({self.watchdog_hz})")
+        self.watchdog_set = True
 
     # -- commands -------------------------------------------------------------------------------
     def protective_stop(self) -> None:
@@ -136,19 +169,42 @@ class UrAdapter:
         self._stop(self.cfg.robot.protective_stop_decel)  # fixed, never the last speedj's a
 
     def unlock_protective_stop(self) -> bool:
-        """Refused for unlock_delay_s, while the UR itself is stopped, and while the arm still moves."""
+        """Refused for unlock_delay_s, while the UR itself is stopped, and while the arm still moves.
+
+        Past the delay, with the arm still, it works towards the unlock one step per call (at most
+        every RETRY_S): the UR's protective stop through the dashboard (the UR refuses it for 5 s
+        itself), then ur_rtde's control script again if the program stopped, then the watchdog."""
         r = self.reading
-        ur_stopped = r.codes.safety_mode not in MOVING_SAFETY_MODES
-        if (
-            not self.protective
-            or self.latch.too_early(self.t)
-            or ur_stopped
-            or np.any(np.abs(r.qd) > STILL_QD)
-        ):
+        if not self.protective or self.latch.too_early(self.t) or np.any(np.abs(r.qd) > STILL_QD):
             return False
+        if r.codes.safety_mode not in MOVING_SAFETY_MODES:
+            if r.codes.safety_mode == SAFETY_MODE_PROTECTIVE_STOP and self._retry_due():
+                self._dashboard_unlock()
+            return False
+        if r.codes.runtime_state != RUNTIME_PLAYING:
+            if self._retry_due() and self.control.reuploadScript():
+                self.counters.script_uploads += 1
+                self.watchdog_set = False
+            return False
+        if not self.watchdog_set:
+            self._set_watchdog()
         self.latch.latched = False
         self.contract.forget()
         return True
+
+    def _retry_due(self) -> bool:
+        due = self.t - self.retry_t >= RETRY_S
+        self.retry_t = self.t if due else self.retry_t
+        return due
+
+    def _dashboard_unlock(self) -> None:
+        if self.dashboard is None:
+            return  # cleared on the teach pendant
+        try:
+            self.dashboard.unlockProtectiveStop()
+        except RuntimeError as exc:  # the UR's refusal, e.g. within 5 s of the stop
+            self.counters.unlock_refusals += 1
+            self.counters.last_error = str(exc)
 
     def speed_stop(self, a: float | None = None) -> None:
         a = a if a and a > 0 else self.cfg.robot.protective_stop_decel
@@ -163,17 +219,17 @@ class UrAdapter:
             self.moving = True  # unknown: stop whatever speed mode may still run
             self._stop(self.cfg.robot.protective_stop_decel)
             return
-        self.moving = True
+        self.moving = self.wrote = True
         self.contract.accepted(cmd, self.seq)
 
     def _stop(self, a: float) -> None:
         if not self.moving:
             return
         if self.control.speedStop(min(a, self.cfg.robot.accel_max)):
-            self.moving = False
-        else:  # retried next tick; a UR that stopped itself has no speed mode to stop
+            self.moving, self.wrote = False, True
+        else:  # retried next tick; a UR that stopped itself (or its program) has no speed mode to stop
             self._error("ur_rtde refused speedStop")
-            self.moving = self.reading.codes.safety_mode in MOVING_SAFETY_MODES
+            self.moving = self._ur_running()
 
     def _error(self, text: str) -> None:
         self.counters.control_errors += 1
@@ -183,8 +239,8 @@ class UrAdapter:
     def tick(self, cmd: SpeedJ | None, enabled: bool, veto: bool) -> RobotState:
         """Read the UR, apply what arrived under the same gates as RtdeCore, kick the watchdog."""
         self.reading = r = self._read()
-        self.t = r.timestamp
-        if r.codes.safety_mode not in MOVING_SAFETY_MODES and not self.protective:
+        self.t, self.wrote = r.timestamp, False
+        if not self._ur_running() and not self.protective:
             self.counters.ur_stops += 1
             self.latch.latch(self.t)
         if veto or self.protective:
@@ -197,10 +253,15 @@ class UrAdapter:
         if not enabled:
             self._stop(self.cfg.robot.protective_stop_decel)
         self._watchdog()
-        if not self.control.kickWatchdog():
+        if not self.wrote and r.codes.runtime_state == RUNTIME_PLAYING and not self.control.kickWatchdog():
             self._error("ur_rtde refused kickWatchdog")
         self.seq += 1
         return self.state()
+
+    def _ur_running(self) -> bool:
+        """The UR itself lets the arm move: a moving safety mode, and ur_rtde's program running."""
+        codes = self.reading.codes
+        return codes.safety_mode in MOVING_SAFETY_MODES and codes.runtime_state == RUNTIME_PLAYING
 
     def _watchdog(self) -> None:
         stop, starved = self.contract.due_stop(self.seq)
@@ -246,6 +307,7 @@ class UrAdapter:
             self.control.stopScript,
             self.control.disconnect,
             self.receive.disconnect,
+            *([self.dashboard.disconnect] if self.dashboard is not None else []),
         ):
             with contextlib.suppress(RuntimeError, OSError):
                 call()
@@ -294,6 +356,14 @@ def _ur_rtde_control(host: str, frequency: float) -> Any:
     return rtde_control.RTDEControlInterface(host, frequency)
 
 
+def _ur_rtde_dashboard(host: str) -> Any:
+    import dashboard_client
+
+    dashboard = dashboard_client.DashboardClient(host)
+    dashboard.connect()
+    return dashboard
+
+
 def connect(
     cfg: Config,
     host: str | None = None,
@@ -303,6 +373,7 @@ def connect(
     control_ports: Sequence[int] = (DASHBOARD_PORT, SCRIPT_PORT),
     receive_factory: Callable[[str, float, Sequence[str]], Any] = _ur_rtde_receive,
     control_factory: Callable[[str, float], Any] = _ur_rtde_control,
+    dashboard_factory: Callable[[str], Any] | None = _ur_rtde_dashboard,
 ) -> UrAdapter:
     """Probe the UR with bounded timeouts, then build ur_rtde's interfaces and the adapter.
 
@@ -323,4 +394,10 @@ def connect(
     except RuntimeError as exc:
         receive.disconnect()
         raise UrConnectionError(f"ur_rtde could not open the control interface at {host}: {exc}") from exc
-    return UrAdapter(control, receive, cfg)
+    try:
+        dashboard = dashboard_factory(host) if dashboard_factory is not None else None
+    except RuntimeError as exc:
+        control.disconnect()
+        receive.disconnect()
+        raise UrConnectionError(f"ur_rtde could not open the dashboard at {host}: {exc}") from exc
+    return UrAdapter(control, receive, cfg, dashboard)

@@ -30,6 +30,7 @@ class ScriptCounters:
     commands: int = 0  # commands acted on (realtime ones once per arrival)
     unsupported: int = 0  # codes this emulation does not carry out (answered DONE, as the script does)
     watchdog_stops: int = 0  # rtde_set_watchdog tripped: the program stopped
+    late_cycles: int = 0  # cycles run after their deadline, which the watchdog does not count
 
 
 class Cycle(NamedTuple):
@@ -60,7 +61,8 @@ class ControlScript:
         self.running = False
         self.stop_reason = "no program"
         self.seq = 0  # the current cycle
-        self.kick_seq = 0  # the last cycle that saw a write of the command register
+        self.kick_seq = 0  # the watchdog counts from this cycle: the last write seen, or a late cycle
+        self.write_seq = 0  # the last cycle that saw a write of the command register
         self._reset()
 
     def _reset(self) -> None:
@@ -99,10 +101,16 @@ class ControlScript:
         return {f"output_int_register_{self.offset}": self.out_int0}
 
     # -- one controller cycle -------------------------------------------------------------------
-    def cycle(self, seq: int) -> Cycle:
+    def cycle(self, seq: int, late: bool = False) -> Cycle:
+        """late: this cycle ran a whole cycle or more after its deadline (the simulated controller
+        stalled: its host is loaded). It counts as a kick: a stalled controller cannot tell a late
+        client from itself, as the packets that came meanwhile may still be unread."""
         self.seq = seq
         if self.kicked:
+            self.write_seq = seq
+        if self.kicked or late:
             self.kick_seq, self.kicked = seq, False
+            self.counters.late_cycles += int(late)
         if not self.running:
             return Cycle(None, None, False)
         if self.watchdog_hz > 0.0 and (seq - self.kick_seq) * self.dt > 1.0 / self.watchdog_hz + 1e-9:

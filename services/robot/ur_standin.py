@@ -8,6 +8,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 
 from upaa.common.config import Config
 from upaa.common.wire.messages import (
@@ -46,7 +47,8 @@ class SimulatedUr:
         self.state = core.reset()
 
     # -- one controller cycle --------------------------------------------------------------------
-    def tick(self) -> RobotState:
+    def tick(self, late: bool = False) -> RobotState:
+        """One controller cycle; late: it ran after its deadline (see ControlScript.cycle)."""
         with self.lock:
             while self.programs:
                 program = self.programs.popleft()
@@ -57,7 +59,7 @@ class SimulatedUr:
             while self.inputs:
                 self.script.write(self.inputs.popleft())
             was_running = self.script.running
-            cycle = self.script.cycle(self.core.seq)
+            cycle = self.script.cycle(self.core.seq, late)
             if cycle.protective:
                 self.core.protective_stop()
             if cycle.stop_a is not None:
@@ -66,9 +68,10 @@ class SimulatedUr:
             if self.core.protective:
                 self.script.stop("protective stop")  # the program stops with the arm
             if was_running and not self.script.running:
-                log.info("program stopped at t=%.3f s (%s); last command register write at t=%.3f s",
-                         self.script.seq * self.core.dt, self.script.stop_reason,
-                         self.script.kick_seq * self.core.dt)  # fmt: skip
+                s, dt = self.script, self.core.dt
+                log.info("program stopped at t=%.3f s (%s); watchdog counted from t=%.3f s; last command "
+                         "register write at t=%.3f s; %d late cycles so far", s.seq * dt, s.stop_reason,
+                         s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip
             runtime = RUNTIME_PLAYING if self.script.running else RUNTIME_STOPPED
             self.state = dataclasses.replace(state, runtime_state=runtime)
             return self.state
@@ -119,7 +122,7 @@ def _safety(s: RobotState) -> str:
 def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
     """Run the simulated UR until stop is set; RTDE on 30004, dashboard on 29999, script port 30003."""
     from upaa.services.robot.sim import make_plant
-    from upaa.services.shell.realtime import Deadline
+    from upaa.services.shell.realtime import Deadline, tune_process
 
     core = RtdeCore(make_plant(cfg), cfg)
     if core.n != 6:
@@ -135,10 +138,15 @@ def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
         servers.append(ur_ports.script_server(ur.programs.append, host))
         log.info("simulated UR on %s: RTDE %d, dashboard %d, script %d", host, RTDE_PORT,
                  ur_ports.DASHBOARD_PORT, ur_ports.SCRIPT_PORT)  # fmt: skip
+        tune_process("robot")  # SCHED_FIFO where permitted, the servers' threads included, as the stand-in
         clock = Deadline(cfg.robot.dt_s)
+        start = time.monotonic()
         while not stop.is_set():
             clock.wait()
-            rtde.publish(ur.tick(), ur.script.outputs())
+            late = time.monotonic() - clock.next > cfg.robot.dt_s  # a whole cycle behind: catching up
+            rtde.publish(ur.tick(late), ur.script.outputs())
+        log.info("stopped: %d cycles (%.1f s of controller time) in %.1f s, %d late cycles",
+                 core.seq, core.t, time.monotonic() - start, ur.script.counters.late_cycles)  # fmt: skip
     except OSError as exc:
         print(f"upaa run robot --as-ur: cannot serve on {host}: {exc}", file=sys.stderr)
         return 1

@@ -19,7 +19,13 @@ rtde_receive = pytest.importorskip("rtde_receive")
 dashboard_client = pytest.importorskip("dashboard_client")
 
 HOST = "127.0.0.1"
-STOPPED_LINE = r"program stopped at t=([\d.]+) s \((.*)\); last command register write at t=([\d.]+) s"
+# ur_rtde's default watchdog, 10 Hz: this test process is an ordinary one on a loaded host, and the
+# protocol is what is under test here. The shipped 50 Hz runs in robot-ur (test_ur_end_to_end.py).
+WATCHDOG_HZ = 10.0
+STOPPED_LINE = (
+    r"program stopped at t=([\d.]+) s \((.*)\); watchdog counted from t=([\d.]+) s; "
+    r"last command register write at t=([\d.]+) s"
+)
 
 
 @pytest.fixture(scope="module")
@@ -47,12 +53,12 @@ def test_speedj_speedstop_and_the_watchdog_through_the_control_interface(simulat
     receive = rtde_receive.RTDEReceiveInterface(HOST, 500.0)
     try:
         assert control.isProgramRunning()  # the upload was recognised and the script runs
-        assert control.setWatchdog(50.0)  # a non-realtime command: READY, DONE, cleared
-        t_end = time.monotonic() + 0.6
-        while time.monotonic() < t_end:  # each speedJ writes the command register: it kicks too
-            assert control.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.2], 2.0, 0.0)
+        assert control.setWatchdog(WATCHDOG_HZ)  # a non-realtime command: READY, DONE, cleared
+        t_end = time.monotonic() + 10.0  # a 0.1 s ramp at 2 rad/s^2; a loaded host's stalls on top
+        while abs(receive.getActualQd()[5] - 0.2) > 2e-3:  # each speedJ writes the command register:
+            assert control.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.2], 2.0, 0.0)  # it kicks the watchdog too
+            assert time.monotonic() < t_end, receive.getActualQd()
             time.sleep(0.002)
-        assert receive.getActualQd()[5] == pytest.approx(0.2, abs=2e-3)  # 0.1 s ramp at 2 rad/s^2
         assert control.speedStop(10.0)
         for _ in range(50):  # still kicking: the program runs on while the arm stands
             control.kickWatchdog()
@@ -64,8 +70,9 @@ def test_speedj_speedstop_and_the_watchdog_through_the_control_interface(simulat
         wait(lambda: not control.isProgramRunning(), 5.0, "the watchdog to stop the program")
         m = simulated_ur.wait_for_line(STOPPED_LINE, 5.0)
         assert "watchdog" in m.group(2)
-        late_s = float(m.group(1)) - float(m.group(3))
-        assert 0.020 < late_s <= 0.020 + 0.002 + 1e-6, late_s  # 1/f + one 2 ms cycle, controller clock
+        late_s = float(m.group(1)) - float(m.group(3))  # the controller's clock; cycles it ran late
+        period = 1.0 / WATCHDOG_HZ  # (whole cycles behind) are not counted
+        assert period < late_s <= period + 0.002 + 1e-6, late_s
         wait(lambda: abs(receive.getActualQd()[5]) < 1e-3, 2.0, "the arm to stop after the watchdog")
         assert not control.speedJ([0.0] * 6, 2.0, 0.0)  # ur_rtde refuses: the program is not running
     finally:

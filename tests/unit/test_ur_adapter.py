@@ -107,6 +107,9 @@ class FakeControl:
     def stopScript(self):
         self._call("stopScript")
 
+    def reuploadScript(self):
+        return self._call("reuploadScript")
+
     def disconnect(self):
         self._call("disconnect")
         self.connected = False
@@ -115,24 +118,42 @@ class FakeControl:
         return [c for c in self.calls if c[0] == name]
 
 
+class FakeDashboard:
+    """DashboardClient's unlock: refused (raises, as ur_rtde does) while `refusing`; the UR then unlocks."""
+
+    def __init__(self, receive: FakeReceive) -> None:
+        self.receive, self.refusing, self.unlocks = receive, True, 0
+
+    def unlockProtectiveStop(self):
+        self.unlocks += 1
+        if self.refusing:
+            raise RuntimeError("Unlock protective stop failure: Cannot unlock protective stop until 5s")
+        self.receive.safety_mode, self.receive.bits = T.SAFETY_MODE_NORMAL, T.SAFETY_BIT_NORMAL
+
+    def disconnect(self):
+        pass
+
+
 def fake_ur(cfg) -> tuple[UrAdapter, FakeControl, FakeReceive]:
-    """An adapter over the fakes whose receive side lands a new packet on every watchdog kick,
-    as ur_rtde's receive thread does every 2 ms."""
+    """An adapter over the fakes whose receive side lands a new packet before every tick, as
+    ur_rtde's receive thread does every 2 ms."""
     control, receive = FakeControl(), FakeReceive()
-    kick = control.kickWatchdog
+    adapter = UrAdapter(control, receive, cfg)
+    tick = adapter.tick
 
-    def kick_and_advance():
+    def advance_and_tick(*args):
         receive.advance()
-        return kick()
+        return tick(*args)
 
-    control.kickWatchdog = kick_and_advance
-    return UrAdapter(control, receive, cfg), control, receive
+    adapter.tick = advance_and_tick  # type: ignore[method-assign]
+    return adapter, control, receive
 
 
 @pytest.fixture
 def ur() -> tuple[UrAdapter, FakeControl, FakeReceive]:
     control, receive = FakeControl(), FakeReceive()
     adapter = UrAdapter(control, receive, Config())
+    adapter.reset()
     control.calls.clear()
     return adapter, control, receive
 
@@ -150,19 +171,25 @@ def cmd(qd=QD, a=20.0, t=0.0) -> SpeedJ:
     return SpeedJ(0, np.array(qd), a, t)
 
 
-def test_watchdog_is_set_once_and_kicked_every_tick() -> None:
+def test_watchdog_is_set_by_reset_and_kicked_on_every_tick_without_a_command() -> None:
     control, receive = FakeControl(), FakeReceive()
     adapter = UrAdapter(control, receive, Config())
-    assert control.calls[0] == ("setWatchdog", 50.0)  # 1 / robot.watchdog_ms (20 ms)
+    assert control.named("setWatchdog") == []  # not at connect: the shell's loop may start seconds later
+    adapter.reset()
+    assert control.named("setWatchdog") == [("setWatchdog", 50.0)]  # 1 / robot.watchdog_ms (20 ms)
     run(adapter, receive, 7)
-    assert len(control.named("kickWatchdog")) == 7 and len(control.named("setWatchdog")) == 1
+    assert len(control.named("kickWatchdog")) == 7
+    run(adapter, receive, 3, cmd())  # speedJ writes the register the watchdog watches: it is the kick
+    assert len(control.named("kickWatchdog")) == 7 and len(control.named("speedJ")) == 3
+    assert len(control.named("setWatchdog")) == 1
 
 
 def test_refused_watchdog_is_a_clear_error() -> None:
     control = FakeControl()
     control.refuse.add("setWatchdog")
+    adapter = UrAdapter(control, FakeReceive(), Config())
     with pytest.raises(UrConnectionError, match="setWatchdog"):
-        UrAdapter(control, FakeReceive(), Config())
+        adapter.reset()
 
 
 def test_speedj_only_when_enabled(ur) -> None:
@@ -229,6 +256,48 @@ def test_the_urs_own_protective_stop_is_mapped_and_latched(ur) -> None:
     state = run(adapter, receive, 2, cmd())
     assert control.named("speedJ") == [] and state.safety_mode == T.SAFETY_MODE_PROTECTIVE_STOP
     assert adapter.unlock_protective_stop()
+
+
+def test_a_reset_unlocks_the_ur_through_its_dashboard_then_restarts_the_script(ur) -> None:
+    adapter, control, receive = ur
+    adapter.dashboard = dashboard = FakeDashboard(receive)
+    run(adapter, receive, 3, cmd())
+    receive.safety_mode, receive.runtime = T.SAFETY_MODE_PROTECTIVE_STOP, T.RUNTIME_STOPPED
+    receive.bits = T.SAFETY_BIT_PROTECTIVE_STOPPED
+    run(adapter, receive, 2, cmd())
+    assert not adapter.unlock_protective_stop() and dashboard.unlocks == 0  # within 5 s: not even asked
+    receive.advance(5.0)
+    run(adapter, receive, 1)
+    assert not adapter.unlock_protective_stop() and dashboard.unlocks == 1  # the UR refuses
+    assert adapter.counters.unlock_refusals == 1
+    run(adapter, receive, 1)
+    assert not adapter.unlock_protective_stop() and dashboard.unlocks == 1  # retried after RETRY_S only
+    receive.advance(1.0)
+    dashboard.refusing = False
+    run(adapter, receive, 1)
+    assert not adapter.unlock_protective_stop() and dashboard.unlocks == 2
+    assert receive.safety_mode == T.SAFETY_MODE_NORMAL  # unlocked; the program is still stopped
+    receive.advance(1.0)
+    run(adapter, receive, 1)
+    control.calls.clear()
+    assert not adapter.unlock_protective_stop() and control.named("reuploadScript") == [("reuploadScript",)]
+    receive.runtime = T.RUNTIME_PLAYING
+    run(adapter, receive, 1)
+    assert adapter.unlock_protective_stop() and control.named("setWatchdog") == [("setWatchdog", 50.0)]
+    run(adapter, receive, 1, cmd())
+    assert len(control.named("speedJ")) == 1
+
+
+def test_a_stopped_program_is_a_ur_stop(ur) -> None:
+    adapter, control, receive = ur
+    run(adapter, receive, 3, cmd())
+    receive.runtime = T.RUNTIME_STOPPED  # e.g. ur_rtde's watchdog stopped it
+    control.refuse.update({"speedStop", "kickWatchdog"})
+    control.calls.clear()
+    state = run(adapter, receive, 5, cmd())
+    assert adapter.counters.ur_stops == 1 and control.named("speedJ") == []
+    assert state.safety_mode == T.SAFETY_MODE_PROTECTIVE_STOP
+    assert len(control.named("speedStop")) == 1 and control.named("kickWatchdog") == []  # no retry storm
 
 
 @pytest.mark.parametrize(
@@ -366,9 +435,10 @@ def test_connect_builds_the_adapter_after_a_real_rtde_handshake() -> None:
             control_ports=(),
             receive_factory=receive_factory,
             control_factory=lambda h, f: FakeControl(),
+            dashboard_factory=None,
         )
     assert made == [("127.0.0.1", 500.0, RECEIVE_VARIABLES)]
-    assert adapter.control.named("setWatchdog") == [("setWatchdog", 50.0)]
+    assert adapter.control.named("setWatchdog") == []  # set by reset(), at the first tick
 
 
 def test_connect_wraps_a_ur_rtde_failure() -> None:
