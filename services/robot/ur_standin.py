@@ -130,6 +130,7 @@ def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     ur = SimulatedUr(core)
+    axis, box0 = cfg.task.axis, float(core.reading.box_pos[cfg.task.axis])
     servers: list = []
     try:
         rtde = RtdeServer(host, RTDE_PORT, controller_version=POLYSCOPE, on_inputs=ur.inputs.append)
@@ -145,8 +146,10 @@ def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
             clock.wait()
             late = time.monotonic() - clock.next > cfg.robot.dt_s  # a whole cycle behind: catching up
             rtde.publish(ur.tick(late), ur.script.outputs())
-        log.info("stopped: %d cycles (%.1f s of controller time) in %.1f s, %d late cycles",
-                 core.seq, core.t, time.monotonic() - start, ur.script.counters.late_cycles)  # fmt: skip
+        travel = float(core.reading.box_pos[axis]) - box0  # no robot/truth here: the figure is logged
+        log.info("stopped: %d cycles (%.1f s of controller time) in %.1f s, %d late cycles; box travel "
+                 "%.4f m along axis %d", core.seq, core.t, time.monotonic() - start,
+                 ur.script.counters.late_cycles, travel, axis)  # fmt: skip
     except OSError as exc:
         print(f"upaa run robot --as-ur: cannot serve on {host}: {exc}", file=sys.stderr)
         return 1

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 import zenoh
 
 from upaa.common.config import ENV_PREFIX, Config, dump_toml
@@ -198,11 +199,13 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     first = initial_limits(cfg)
     series = Series(end + 1)
     digests = []
+    no_truth = np.full(3, np.nan) if not rec.box else None  # a real robot: no box_travel_m (NaN)
     for k in range(end + 1):
-        if k not in rec.telemetry or k not in rec.state or k not in rec.box:
+        if k not in rec.telemetry or k not in rec.state or (no_truth is None and k not in rec.box):
             continue  # realtime may skip a state; lockstep never does
         try:  # KeyError: a payload that failed the strict decoder
-            (tel, raw), state, box = rec.telemetry[k], rec.state[k], rec.box[k]
+            (tel, raw), state = rec.telemetry[k], rec.state[k]
+            box = rec.box[k] if no_truth is None else no_truth
         except KeyError:
             continue
         lim = first if tel.limits_seq < 0 else rec.limits.get(tel.limits_seq, first)
@@ -236,12 +239,14 @@ class System:
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
-                 secure: bool = False) -> None:  # fmt: skip
+                 secure: bool = False, robot_service: str = "robot") -> None:  # fmt: skip
+        """robot_service: the command behind the robot role, `robot` (the stand-in) or `robot-ur`."""
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
             cfg = replace(
                 cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
             )
         self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
+        self.robot_service = robot_service
         self.children: list[Child] = []
         self.session: zenoh.Session | None = None
         self.collector = RunCollector(cfg)
@@ -292,7 +297,8 @@ class System:
         args = ["--connect", self.endpoint, "--mode", self.mode, "--config", str(config), *secure]
         args += ["--lowlatency"] if self.lowlatency else []
         for name in START_ORDER:  # one at a time: peers that start together can miss each other
-            self.children.append(spawn(name, ["run", name, *args], self.workdir, env=env))
+            service = self.robot_service if name == "robot" else name
+            self.children.append(spawn(name, ["run", service, *args], self.workdir, env=env))
             self.wait_alive(name, 60.0)
         pids = {c.name: c.proc.pid for c in self.children}
         self.procs = ProcessWindow({**pids, "recorder": os.getpid()})  # the recorder: this process

@@ -1,0 +1,109 @@
+"""`upaa run robot-ur`, over ur_rtde 1.6.5's control and receive interfaces, pushes with `robot --as-ur`.
+
+The simulated UR serves ur_rtde's fixed ports (30004, 29999, 30003): these tests hold ur_ports_lock.
+Realtime only (a real robot does not wait for lockstep), so the push is compared with the same push
+through the Zenoh stand-in, also in realtime, within tolerances that say why they are what they are.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.integration import procs
+from tests.integration.realtime import STOPPED, cfg, first_stopped_after, newest, speed, wait_until
+from tests.integration.test_ur_standin import STOPPED_LINE
+from tests.integration.ur_ports_lock import ur_ports
+from upaa.common.config import Config, dump_toml
+from upaa.services.runs.distributed import System, run_distributed
+from upaa.services.shell import client as tools
+
+pytestmark = pytest.mark.integration
+pytest.importorskip("rtde_control")
+
+UR = ['robot.env="ur"', 'robot.ur_host="127.0.0.1"']
+SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 16 s per system here
+LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
+TRAVEL_LINE = r"box travel (-?[\d.]+) m along axis"
+
+
+@pytest.fixture
+def simulated_ur(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[procs.Child, Config]]:
+    """The simulated UR on the scenario of the test's config (request.param: extra --set)."""
+    c = cfg(*UR, *request.param)
+    config = tmp_path / "ur.toml"
+    config.write_text(dump_toml(c))
+    with ur_ports():
+        child = procs.start_module("upaa", "run", "robot", "--as-ur", "--config", str(config),
+                                   "--set", 'robot.env="mujoco"')  # fmt: skip
+        try:
+            child.wait_for_line(r"simulated UR on 127\.0\.0\.1", timeout_s=120)
+            yield child, c
+        finally:
+            child.stop()
+
+
+@pytest.mark.parametrize("simulated_ur", [SHORT], indirect=True)
+def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(simulated_ur) -> None:
+    child, c = simulated_ur
+    with System(c, "realtime", robot_service="robot-ur") as system:
+        ur = system.result(system.wait_for_end()).summary
+        status = system.status("robot", 5.0)
+        assert status is not None, system.child("robot").tail(20)
+    child.stop()  # it logs the box travel (there is no robot/truth on this path)
+    travel = float(child.wait_for_line(TRAVEL_LINE, 5.0).group(1))
+    print(
+        f"\nur_rtde: box travel {travel:.4f} m, median |eps| {ur['median_abs_eps']:.4f} m, "
+        f"deadline misses {ur['deadline_miss_ratio']:.3f}; robot-ur {status.metrics}"
+    )
+    zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT), "realtime").summary
+    print(f"Zenoh: box travel {zenoh['box_travel_m']:.4f} m, median |eps| {zenoh['median_abs_eps']:.4f} m")
+    assert not ur["vetoed"] and not zenoh["vetoed"], (ur["veto_reason"], zenoh["veto_reason"])
+    assert zenoh["box_travel_m"] > 0.2  # the positive control: the reference push moves the box
+    # Both are realtime: commands land a tick late or early by the host's load, and the ur_rtde path
+    # has one more hop (RTDE registers, one 2 ms controller cycle) and the stop after the end of the
+    # run; the realtime Zenoh run is held to 0.03 m of lockstep (test_system.py), this to twice that.
+    assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.06)
+    # |eps| is the admittance error; the extra cycle of delay adds a little lag at 0.1 m/s (0.2 mm a
+    # cycle), so the medians agree to 2 mm or to 50 %, whichever is looser.
+    assert ur["median_abs_eps"] == pytest.approx(zenoh["median_abs_eps"], abs=2e-3, rel=0.5)
+    assert status.metrics["robot_control_errors"] == 0 and status.metrics["robot_ur_stops"] == 0
+
+
+@pytest.mark.parametrize("simulated_ur", [LONG], indirect=True)
+def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(simulated_ur) -> None:
+    child, c = simulated_ur
+    system = System(c, "realtime", robot_service="robot-ur").__enter__()
+    try:
+        wait_until(system, lambda: system.collector.state and speed(newest(system)[0]) > 0.03, 60.0, "motion")
+        # upaa kill: the adapter's latched protective stop, speedStop at the fixed deceleration
+        t0 = tools.kill(system.endpoint, c.robot.id, reason="test").message["t_monotonic"]
+        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the stop after the kill")
+        kill_ms = 1e3 * (t1 - t0)
+        assert newest(system)[0].safety_mode == 3  # PROTECTIVE_STOP, latched
+        tools.reset(system.endpoint, c.robot.id)
+        t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
+                               "motion after the reset")  # fmt: skip
+        assert t_resumed - t1 >= c.robot.unlock_delay_s - 0.1  # refused for 5 s (less the stop's own time)
+        assert kill_ms <= 100.0, f"stopped {kill_ms:.1f} ms after the kill"  # test_system.py's budget
+        # SIGKILL robot-ur while moving: ur_rtde's watchdog (robot.ur_watchdog_hz) stops the program
+        wait_until(system, lambda: speed(newest(system)[0]) > 0.03, 20.0, "motion again")
+        os.killpg(system.child("robot").proc.pid, signal.SIGKILL)
+        m = child.wait_for_line(STOPPED_LINE, 10.0)
+        assert "watchdog" in m.group(2), m.group(0)
+        counted_s = float(m.group(1)) - float(m.group(3))  # the controller's clock, late cycles aside
+        write_gap_s = float(m.group(1)) - float(m.group(4))
+        print(
+            f"\nkill -> stopped {kill_ms:.1f} ms; reset resumed {t_resumed - t1:.2f} s after the stop; "
+            f"SIGKILL -> program stop {1e3 * write_gap_s:.1f} ms after the last write ({m.group(0)})"
+        )
+        period = 1.0 / c.robot.ur_watchdog_hz
+        assert period < counted_s <= period + c.robot.dt_s + 1e-6, m.group(0)  # 1/f plus a tick
+        assert STOPPED > 0.0
+    finally:
+        system.close()
