@@ -148,7 +148,8 @@ class UrAdapter:
         The shell calls it right before its first tick: a watchdog set earlier (at connect, before
         joining Zenoh) would stop the UR's program before the loop ever kicked it."""
         self._restart()
-        self._set_watchdog()
+        if not self._set_watchdog():
+            raise UrConnectionError(f"ur_rtde refused setWatchdog({self.watchdog_hz})")
         return self.state()
 
     def _restart(self) -> None:
@@ -158,10 +159,11 @@ class UrAdapter:
         self.t = self.reading.timestamp
         self._stop(self.cfg.robot.protective_stop_decel)
 
-    def _set_watchdog(self) -> None:
-        if not self.control.setWatchdog(self.watchdog_hz):
-            raise UrConnectionError(f"ur_rtde refused setWatchdog({self.watchdog_hz})")
-        self.watchdog_set = True
+    def _set_watchdog(self) -> bool:
+        self.watchdog_set = bool(self.control.setWatchdog(self.watchdog_hz))
+        if not self.watchdog_set:
+            self._error(f"ur_rtde refused setWatchdog({self.watchdog_hz})")
+        return self.watchdog_set
 
     # -- commands -------------------------------------------------------------------------------
     def protective_stop(self) -> None:
@@ -186,8 +188,8 @@ class UrAdapter:
                 self.counters.script_uploads += 1
                 self.watchdog_set = False
             return False
-        if not self.watchdog_set:
-            self._set_watchdog()
+        if not self.watchdog_set and not self._set_watchdog():
+            return False  # retried by the next call
         self.latch.latched = False
         self.contract.forget()
         return True

@@ -10,6 +10,8 @@ import sys
 import threading
 import time
 
+import numpy as np
+
 from upaa.common.config import Config
 from upaa.common.wire.messages import (
     ROBOT_MODE_RUNNING,
@@ -28,6 +30,7 @@ log = logging.getLogger("upaa.robot.as-ur")
 RTDE_PORT = 30004  # fixed in ur_rtde 1.6.5
 POLYSCOPE = (5, 20, 0, 0)  # the RTDE server's controller version, also the dashboard's PolyScope version
 SERIAL = "20255300001"  # a made-up e-Series serial number
+STILL_QD = 1e-3  # [rad/s] every joint slower than this: the arm is at rest
 UNLOCK_REFUSED = (
     "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop "
     "before unlocking"
@@ -45,6 +48,7 @@ class SimulatedUr:
         self.inputs: collections.deque[dict[str, object]] = collections.deque()  # from the RTDE thread
         self.programs: collections.deque[str] = collections.deque()  # from the script port
         self.state = core.reset()
+        self.stopped_t: float | None = None  # controller time of the last program stop, until the arm rests
 
     # -- one controller cycle --------------------------------------------------------------------
     def tick(self, late: bool = False) -> RobotState:
@@ -67,8 +71,14 @@ class SimulatedUr:
             state = self.core.tick(cycle.speedj, self.script.running, False)
             if self.core.protective:
                 self.script.stop("protective stop")  # the program stops with the arm
+            if self.stopped_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):
+                t = self.core.t - self.core.dt
+                log.info("arm at rest at t=%.3f s, %.1f ms after the program stop at t=%.3f s", t,
+                         1e3 * (t - self.stopped_t), self.stopped_t)  # fmt: skip
+                self.stopped_t = None
             if was_running and not self.script.running:
                 s, dt = self.script, self.core.dt
+                self.stopped_t = s.seq * dt
                 log.info("program stopped at t=%.3f s (%s); watchdog counted from t=%.3f s; last command "
                          "register write at t=%.3f s; %d late cycles so far", s.seq * dt, s.stop_reason,
                          s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip

@@ -3,11 +3,17 @@
 The simulated UR serves ur_rtde's fixed ports (30004, 29999, 30003): these tests hold ur_ports_lock.
 Realtime only (a real robot does not wait for lockstep), so the push is compared with the same push
 through the Zenoh stand-in, also in realtime, within tolerances that say why they are what they are.
+
+The shipped 20 ms ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop
+too). Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated
+UR's "program stopped (watchdog ...)", came before the test meant it to; every other failure fails.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import signal
 import time
 from collections.abc import Iterator
@@ -16,9 +22,8 @@ from pathlib import Path
 import pytest
 
 from tests.integration import procs
-from tests.integration.realtime import STOPPED, cfg, first_stopped_after, newest, speed, wait_until
-from tests.integration.test_ur_standin import STOPPED_LINE
-from tests.integration.ur_ports_lock import ur_ports
+from tests.integration.realtime import cfg, first_stopped_after, newest, speed, wait_until
+from tests.integration.ur_ports_lock import STOPPED_LINE, ur_ports
 from upaa.common.config import Config, dump_toml
 from upaa.services.runs.distributed import System, run_distributed
 from upaa.services.shell import client as tools
@@ -30,33 +35,50 @@ UR = ['robot.env="ur"', 'robot.ur_host="127.0.0.1"']
 SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 16 s per system here
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
 TRAVEL_LINE = r"box travel (-?[\d.]+) m along axis"
+RETRIES = 2
 
 
-@pytest.fixture
-def simulated_ur(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[procs.Child, Config]]:
-    """The simulated UR on the scenario of the test's config (request.param: extra --set)."""
-    c = cfg(*UR, *request.param)
+@contextlib.contextmanager
+def simulated_ur(c: Config, tmp_path: Path) -> Iterator[procs.Child]:
+    """A fresh simulated UR on the scenario of c (robot.env "mujoco" for it, "ur" for the services)."""
     config = tmp_path / "ur.toml"
     config.write_text(dump_toml(c))
+    child = procs.start_module("upaa", "run", "robot", "--as-ur", "--config", str(config),
+                               "--set", 'robot.env="mujoco"')  # fmt: skip
+    try:
+        child.wait_for_line(r"simulated UR on 127\.0\.0\.1", timeout_s=120)
+        yield child
+    finally:
+        child.stop()
+
+
+def watchdog_stops(child: procs.Child) -> list[re.Match[str]]:
+    return [m for line in child.output().splitlines() if (m := re.search(STOPPED_LINE, line)) and
+            "watchdog" in m.group(2)]  # fmt: skip
+
+
+def attempts(what: str) -> Iterator[int]:
+    for attempt in range(1 + RETRIES):
+        if attempt:
+            print(f"\n{what}: retry {attempt} of {RETRIES} after a watchdog stop (the host stalled robot-ur)")
+        yield attempt
+
+
+def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> None:
+    c = cfg(*UR, *SHORT)
     with ur_ports():
-        child = procs.start_module("upaa", "run", "robot", "--as-ur", "--config", str(config),
-                                   "--set", 'robot.env="mujoco"')  # fmt: skip
-        try:
-            child.wait_for_line(r"simulated UR on 127\.0\.0\.1", timeout_s=120)
-            yield child, c
-        finally:
-            child.stop()
-
-
-@pytest.mark.parametrize("simulated_ur", [SHORT], indirect=True)
-def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(simulated_ur) -> None:
-    child, c = simulated_ur
-    with System(c, "realtime", robot_service="robot-ur") as system:
-        ur = system.result(system.wait_for_end()).summary
-        status = system.status("robot", 5.0)
-        assert status is not None, system.child("robot").tail(20)
-    child.stop()  # it logs the box travel (there is no robot/truth on this path)
-    travel = float(child.wait_for_line(TRAVEL_LINE, 5.0).group(1))
+        for attempt in attempts("push"):
+            with simulated_ur(c, tmp_path) as child:
+                with System(c, "realtime", robot_service="robot-ur") as system:
+                    ur = system.result(system.wait_for_end()).summary
+                    status = system.status("robot", 5.0)
+                child.stop()  # it logs the box travel (there is no robot/truth on this path)
+                if watchdog_stops(child) and attempt < RETRIES:
+                    continue
+                assert not watchdog_stops(child), child.output()[-3000:]
+                assert status is not None, child.output()[-3000:]
+                travel = float(child.wait_for_line(TRAVEL_LINE, 5.0).group(1))
+                break
     print(
         f"\nur_rtde: box travel {travel:.4f} m, median |eps| {ur['median_abs_eps']:.4f} m, "
         f"deadline misses {ur['deadline_miss_ratio']:.3f}; robot-ur {status.metrics}"
@@ -75,35 +97,49 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(simulated_ur) -> No
     assert status.metrics["robot_control_errors"] == 0 and status.metrics["robot_ur_stops"] == 0
 
 
-@pytest.mark.parametrize("simulated_ur", [LONG], indirect=True)
-def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(simulated_ur) -> None:
-    child, c = simulated_ur
-    system = System(c, "realtime", robot_service="robot-ur").__enter__()
-    try:
-        wait_until(system, lambda: system.collector.state and speed(newest(system)[0]) > 0.03, 60.0, "motion")
-        # upaa kill: the adapter's latched protective stop, speedStop at the fixed deceleration
-        t0 = tools.kill(system.endpoint, c.robot.id, reason="test").message["t_monotonic"]
-        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the stop after the kill")
-        kill_ms = 1e3 * (t1 - t0)
-        assert newest(system)[0].safety_mode == 3  # PROTECTIVE_STOP, latched
-        tools.reset(system.endpoint, c.robot.id)
-        t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
-                               "motion after the reset")  # fmt: skip
-        assert t_resumed - t1 >= c.robot.unlock_delay_s - 0.1  # refused for 5 s (less the stop's own time)
-        assert kill_ms <= 100.0, f"stopped {kill_ms:.1f} ms after the kill"  # test_system.py's budget
-        # SIGKILL robot-ur while moving: ur_rtde's watchdog (robot.ur_watchdog_hz) stops the program
-        wait_until(system, lambda: speed(newest(system)[0]) > 0.03, 20.0, "motion again")
-        os.killpg(system.child("robot").proc.pid, signal.SIGKILL)
-        m = child.wait_for_line(STOPPED_LINE, 10.0)
-        assert "watchdog" in m.group(2), m.group(0)
-        counted_s = float(m.group(1)) - float(m.group(3))  # the controller's clock, late cycles aside
-        write_gap_s = float(m.group(1)) - float(m.group(4))
-        print(
-            f"\nkill -> stopped {kill_ms:.1f} ms; reset resumed {t_resumed - t1:.2f} s after the stop; "
-            f"SIGKILL -> program stop {1e3 * write_gap_s:.1f} ms after the last write ({m.group(0)})"
-        )
-        period = 1.0 / c.robot.ur_watchdog_hz
-        assert period < counted_s <= period + c.robot.dt_s + 1e-6, m.group(0)  # 1/f plus a tick
-        assert STOPPED > 0.0
-    finally:
-        system.close()
+def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(tmp_path: Path) -> None:
+    c = cfg(*UR, *LONG)
+    with ur_ports():
+        for attempt in attempts("kill"):
+            with simulated_ur(c, tmp_path) as sim, System(c, "realtime", robot_service="robot-ur") as system:
+                try:
+                    figures = kill_reset_sigkill(system, sim, c)
+                except AssertionError:
+                    if watchdog_stops(sim) and attempt < RETRIES:
+                        continue  # a stall's watchdog stop before the SIGKILL
+                    raise
+                break
+    kill_ms, resumed_s, write_gap_s, counted_s, rest_ms, line = figures
+    print(
+        f"\nkill -> stopped {kill_ms:.1f} ms; reset resumed {resumed_s:.2f} s after the stop; SIGKILL -> "
+        f"program stop {1e3 * write_gap_s:.1f} ms after the last write, arm at rest {rest_ms:.1f} ms "
+        f"later ({line})"
+    )
+    assert kill_ms <= 100.0, f"stopped {kill_ms:.1f} ms after the kill"  # test_system.py's budget
+    assert resumed_s >= c.robot.unlock_delay_s - 0.1  # refused for 5 s (less the stop's own time)
+    period = 1.0 / c.robot.ur_watchdog_hz
+    assert period < counted_s <= period + c.robot.dt_s + 1e-6, line  # 1/f plus a tick
+    # then the core's ramp at robot.protective_stop_decel from the joints' speeds (< 0.5 rad/s here)
+    assert rest_ms <= 1e3 * 0.5 / c.robot.protective_stop_decel + 2e3 * c.robot.dt_s, rest_ms
+
+
+def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
+    """upaa kill, a reset, then SIGKILL of robot-ur; the figures, or AssertionError."""
+    wait_until(system, lambda: system.collector.state and speed(newest(system)[0]) > 0.03, 60.0, "motion")
+    # upaa kill: the adapter's latched protective stop, speedStop at the fixed deceleration
+    t0 = tools.kill(system.endpoint, c.robot.id, reason="test").message["t_monotonic"]
+    t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the stop after the kill")
+    assert newest(system)[0].safety_mode == 3  # PROTECTIVE_STOP, latched
+    tools.reset(system.endpoint, c.robot.id)
+    t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
+                           "motion after the reset")  # fmt: skip
+    wait_until(system, lambda: speed(newest(system)[0]) > 0.03, 20.0, "motion again")
+    assert not watchdog_stops(child), watchdog_stops(child)[0].group(0)  # none before the SIGKILL
+    os.killpg(system.child("robot").proc.pid, signal.SIGKILL)
+    m = child.wait_for_line(STOPPED_LINE, 10.0)
+    assert "watchdog" in m.group(2), m.group(0)
+    counted_s = float(m.group(1)) - float(m.group(3))  # the controller's clock, late cycles aside
+    write_gap_s = float(m.group(1)) - float(m.group(4))
+    rest = child.wait_for_line(rf"arm at rest at t=[\d.]+ s, ([\d.]+) ms after the program stop at "
+                               rf"t={re.escape(m.group(1))} s", 10.0)  # fmt: skip
+    return 1e3 * (t1 - t0), t_resumed - t1, write_gap_s, counted_s, float(rest.group(1)), m.group(0)

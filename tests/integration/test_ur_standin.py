@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.integration import procs
-from tests.integration.ur_ports_lock import ur_ports
+from tests.integration.ur_ports_lock import STOPPED_LINE, ur_ports
 
 rtde_control = pytest.importorskip("rtde_control")
 rtde_receive = pytest.importorskip("rtde_receive")
@@ -22,10 +22,6 @@ HOST = "127.0.0.1"
 # ur_rtde's default watchdog, 10 Hz: this test process is an ordinary one on a loaded host, and the
 # protocol is what is under test here. The shipped 50 Hz runs in robot-ur (test_ur_end_to_end.py).
 WATCHDOG_HZ = 10.0
-STOPPED_LINE = (
-    r"program stopped at t=([\d.]+) s \((.*)\); watchdog counted from t=([\d.]+) s; "
-    r"last command register write at t=([\d.]+) s"
-)
 
 
 @pytest.fixture(scope="module")

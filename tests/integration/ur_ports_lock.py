@@ -1,4 +1,4 @@
-"""One holder at a time of 127.0.0.1:30004/29999/30003: ur_rtde 1.6.5's control interface cannot move them."""
+"""For tests on the simulated UR: one holder at a time of the fixed ports 30004, 29999 and 30003."""
 
 from __future__ import annotations
 
@@ -13,6 +13,11 @@ from upaa.services.runs.distributed import port_is_free
 
 UR_PORTS = (30004, 29999, 30003)
 LOCK = os.path.join(tempfile.gettempdir(), "upaa-ur-ports.lock")
+# the simulated UR's log line for a program stop (services/robot/ur_standin.py)
+STOPPED_LINE = (
+    r"program stopped at t=([\d.]+) s \((.*)\); watchdog counted from t=([\d.]+) s; "
+    r"last command register write at t=([\d.]+) s"
+)
 
 
 @contextlib.contextmanager
