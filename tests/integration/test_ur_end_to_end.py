@@ -57,6 +57,19 @@ def watchdog_stops(child: procs.Child) -> list[re.Match[str]]:
             "watchdog" in m.group(2)]  # fmt: skip
 
 
+def robot_status(system: System) -> dict | None:
+    """robot-ur's status metrics (its counters): a query, from the collector's session and then from a
+    fresh client's (the collector's sometimes gets no reply, as System.status says), up to 3 times."""
+    for _ in range(3):
+        if (status := system.status("robot", 3.0)) is not None:
+            return status.metrics
+        rows = tools.status(system.endpoint, system.cfg.robot.id, timeout_s=3.0)
+        row = next((r for r in rows if r.service == "robot" and r.status is not None), None)
+        if row is not None:
+            return row.status["metrics"]
+    return None
+
+
 def attempts(what: str) -> Iterator[int]:
     for attempt in range(1 + RETRIES):
         if attempt:
@@ -71,7 +84,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     ur = system.result(system.wait_for_end()).summary
-                    status = system.status("robot", 5.0)
+                    status = robot_status(system)
                 child.stop()  # it logs the box travel (there is no robot/truth on this path)
                 if watchdog_stops(child) and attempt < RETRIES:
                     continue
@@ -81,7 +94,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
                 break
     print(
         f"\nur_rtde: box travel {travel:.4f} m, median |eps| {ur['median_abs_eps']:.4f} m, "
-        f"deadline misses {ur['deadline_miss_ratio']:.3f}; robot-ur {status.metrics}"
+        f"deadline misses {ur['deadline_miss_ratio']:.3f}; robot-ur {status}"
     )
     zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT), "realtime").summary
     print(f"Zenoh: box travel {zenoh['box_travel_m']:.4f} m, median |eps| {zenoh['median_abs_eps']:.4f} m")
@@ -94,7 +107,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
     # |eps| is the admittance error; the extra cycle of delay adds a little lag at 0.1 m/s (0.2 mm a
     # cycle), so the medians agree to 2 mm or to 50 %, whichever is looser.
     assert ur["median_abs_eps"] == pytest.approx(zenoh["median_abs_eps"], abs=2e-3, rel=0.5)
-    assert status.metrics["robot_control_errors"] == 0 and status.metrics["robot_ur_stops"] == 0
+    assert status["robot_control_errors"] == 0 and status["robot_ur_stops"] == 0
 
 
 def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(tmp_path: Path) -> None:
