@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import ipaddress
 import logging
 import socketserver
@@ -88,10 +87,3 @@ def script_server(on_program: Callable[[str], None], host: str = "127.0.0.1",
                     size = 0
 
     return _Server(host, port, Handler)
-
-
-def close_all(*servers: _Server | None) -> None:
-    for server in servers:
-        if server is not None:
-            with contextlib.suppress(OSError):
-                server.close()

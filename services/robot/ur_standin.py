@@ -71,20 +71,24 @@ class SimulatedUr:
             state = self.core.tick(cycle.speedj, self.script.running, False)
             if self.core.protective:
                 self.script.stop("protective stop")  # the program stops with the arm
-            if self.stopped_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):
-                t = self.core.t - self.core.dt
-                log.info("arm at rest at t=%.3f s, %.1f ms after the program stop at t=%.3f s", t,
-                         1e3 * (t - self.stopped_t), self.stopped_t)  # fmt: skip
-                self.stopped_t = None
-            if was_running and not self.script.running:
-                s, dt = self.script, self.core.dt
-                self.stopped_t = s.seq * dt
-                log.info("program stopped at t=%.3f s (%s); watchdog counted from t=%.3f s; last command "
-                         "register write at t=%.3f s; %d late cycles so far", s.seq * dt, s.stop_reason,
-                         s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip
+            self._log_stop(was_running, state)
             runtime = RUNTIME_PLAYING if self.script.running else RUNTIME_STOPPED
             self.state = dataclasses.replace(state, runtime_state=runtime)
             return self.state
+
+    def _log_stop(self, was_running: bool, state: RobotState) -> None:
+        """A program stop, and then when the arm is at rest, in controller time (the tests read these)."""
+        s, dt = self.script, self.core.dt
+        if self.stopped_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):
+            t = self.core.t - dt
+            log.info("arm at rest at t=%.3f s, %.1f ms after the program stop at t=%.3f s", t,
+                     1e3 * (t - self.stopped_t), self.stopped_t)  # fmt: skip
+            self.stopped_t = None
+        if was_running and not s.running:
+            self.stopped_t = s.seq * dt
+            log.info("program stopped at t=%.3f s (%s); watchdog counted from t=%.3f s; last command "
+                     "register write at t=%.3f s; %d late cycles so far", s.seq * dt, s.stop_reason,
+                     s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip
 
     # -- the dashboard ---------------------------------------------------------------------------
     def answer(self, line: str) -> str:
