@@ -31,6 +31,7 @@ RTDE_PORT = 30004  # fixed in ur_rtde 1.6.5
 POLYSCOPE = (5, 20, 0, 0)  # the RTDE server's controller version, also the dashboard's PolyScope version
 SERIAL = "20255300001"  # a made-up e-Series serial number
 STILL_QD = 1e-3  # [rad/s] every joint slower than this: the arm is at rest
+BOX_LOG_CYCLES = 25  # the box position is logged every 50 ms of controller time (there is no robot/truth)
 UNLOCK_REFUSED = (
     "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop "
     "before unlocking"
@@ -159,7 +160,10 @@ def serve(cfg: Config, stop: threading.Event, host: str = "127.0.0.1") -> int:
         while not stop.is_set():
             clock.wait()
             late = time.monotonic() - clock.next > cfg.robot.dt_s  # a whole cycle behind: catching up
-            rtde.publish(ur.tick(late), ur.script.outputs())
+            state = ur.tick(late)
+            rtde.publish(state, ur.script.outputs())
+            if state.seq % BOX_LOG_CYCLES == 0:
+                log.info("box at t=%.3f s: travel %.5f m", state.timestamp, core.reading.box_pos[axis] - box0)
         travel = float(core.reading.box_pos[axis]) - box0  # no robot/truth here: the figure is logged
         log.info("stopped: %d cycles (%.1f s of controller time) in %.1f s, %d late cycles; box travel "
                  "%.4f m along axis %d", core.seq, core.t, time.monotonic() - start,

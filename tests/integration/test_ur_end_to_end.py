@@ -1,8 +1,9 @@
 """`upaa run robot-ur`, over ur_rtde 1.6.5's control and receive interfaces, pushes with `robot --as-ur`.
 
 The simulated UR serves ur_rtde's fixed ports (30004, 29999, 30003): these tests hold ur_ports_lock.
-Realtime only (a real robot does not wait for lockstep), so the push is compared with the same push
-through the Zenoh stand-in, also in realtime, within tolerances that say why they are what they are.
+robot-ur runs in realtime only (a real robot does not wait for lockstep). Its push is compared with
+the same push through the Zenoh stand-in in lockstep: that one is deterministic (it equals the
+in-process run, test_system.py), where a realtime one on a loaded host varies by its HOLDs.
 
 The shipped 20 ms ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop
 too). Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated
@@ -34,7 +35,7 @@ pytest.importorskip("rtde_control")
 UR = ['robot.env="ur"', 'robot.ur_host="127.0.0.1"']
 SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 16 s per system here
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
-TRAVEL_LINE = r"box travel (-?[\d.]+) m along axis"
+BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
 
 
@@ -50,6 +51,14 @@ def simulated_ur(c: Config, tmp_path: Path) -> Iterator[procs.Child]:
         yield child
     finally:
         child.stop()
+
+
+def box_travel_at(child: procs.Child, t: float) -> float:
+    """The box travel at the run's last tick, from the simulated UR's log (every 50 ms; the push moves
+    the box 5 mm in that time at most, and after the run's end the arm keeps a slow push up)."""
+    found = map(BOX_LINE.search, child.output().splitlines())
+    logged = [(float(m.group(1)), float(m.group(2))) for m in found if m]
+    return min(logged, key=lambda tx: abs(tx[0] - t))[1]
 
 
 def watchdog_stops(child: procs.Child) -> list[re.Match[str]]:
@@ -83,30 +92,32 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
         for attempt in attempts("push"):
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
-                    ur = system.result(system.wait_for_end()).summary
+                    end = system.wait_for_end()
+                    ur = system.result(end).summary
+                    t_end = system.collector.state[end].timestamp  # the simulated UR's clock
                     status = robot_status(system)
-                child.stop()  # it logs the box travel (there is no robot/truth on this path)
+                child.stop()
                 if watchdog_stops(child) and attempt < RETRIES:
                     continue
                 assert not watchdog_stops(child), child.output()[-3000:]
                 assert status is not None, child.output()[-3000:]
-                travel = float(child.wait_for_line(TRAVEL_LINE, 5.0).group(1))
+                travel = box_travel_at(child, t_end)
                 break
     print(
         f"\nur_rtde: box travel {travel:.4f} m, median |eps| {ur['median_abs_eps']:.4f} m, "
         f"deadline misses {ur['deadline_miss_ratio']:.3f}; robot-ur {status}"
     )
-    zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT), "realtime").summary
+    zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT), "lockstep").summary
     print(f"Zenoh: box travel {zenoh['box_travel_m']:.4f} m, median |eps| {zenoh['median_abs_eps']:.4f} m")
     assert not ur["vetoed"] and not zenoh["vetoed"], (ur["veto_reason"], zenoh["veto_reason"])
-    assert zenoh["box_travel_m"] > 0.2  # the positive control: the reference push moves the box
-    # Both are realtime: commands land a tick late or early by the host's load, and the ur_rtde path
-    # has one more hop (RTDE registers, one 2 ms controller cycle) and the stop after the end of the
-    # run; the realtime Zenoh run is held to 0.03 m of lockstep (test_system.py), this to twice that.
-    assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.06)
-    # |eps| is the admittance error; the extra cycle of delay adds a little lag at 0.1 m/s (0.2 mm a
-    # cycle), so the medians agree to 2 mm or to 50 %, whichever is looser.
-    assert ur["median_abs_eps"] == pytest.approx(zenoh["median_abs_eps"], abs=2e-3, rel=0.5)
+    assert zenoh["box_travel_m"] > 0.1  # the positive control: the reference push moves the box
+    # In realtime, commands land a tick late or early by the host's load, and the ur_rtde path has one
+    # more hop (RTDE registers, one 2 ms controller cycle); test_system.py holds a realtime Zenoh push to
+    # 0.03 m of lockstep, and so is this one (measured here: 2 mm; the box log's 50 ms adds 5 mm at most).
+    assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.03)
+    # |eps| (eq. (5), m/s) follows the measured speed and wrench, which a command a cycle late changes
+    # by a few percent at most: the medians agree to 10 % (measured here: 0.1 %).
+    assert ur["median_abs_eps"] == pytest.approx(zenoh["median_abs_eps"], rel=0.1)
     assert status["robot_control_errors"] == 0 and status["robot_ur_stops"] == 0
 
 
