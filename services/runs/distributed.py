@@ -241,7 +241,8 @@ class System:
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
-                 secure: bool = False, router: str | None = None, service_routers: dict[str, str] | None = None,
+                 secure: bool = False, router: str | None = None,
+                 service_routers: dict[str, str] | None = None,
                  robot_service: str = "robot") -> None:  # fmt: skip
         """robot_service: the command behind the robot role, `robot` (the stand-in) or `robot-ur`."""
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
