@@ -65,19 +65,37 @@ def cmd_up(args: argparse.Namespace) -> int:
         return 0
     cfg = config_from(args, scenario_sets(args))
     progress = ProgressLine(f"up {cfg.controller.kind}/{cfg.scenario.name} ({args.mode})")
+
+    def on_veto(entry: dict[str, Any]) -> None:
+        progress.done()
+        print(f"upaa up: {veto_line(entry)}", file=sys.stderr, flush=True)
+
     try:
         announce = lambda system: print(f"upaa up: router on {system.endpoint}", file=sys.stderr)  # noqa: E731
         result = run_distributed(cfg, args.mode, progress, lowlatency=args.lowlatency, port=args.port,
-                                 on_start=announce, secure=args.secure)  # fmt: skip
+                                 on_start=announce, secure=args.secure, exit_on_veto=args.exit_on_veto,
+                                 on_veto=on_veto)  # fmt: skip
     except UpError as exc:
         progress.done()
         print(f"upaa up: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # before the first telemetry: nothing to summarize
+        progress.done()
+        print("upaa up: interrupted", file=sys.stderr)
+        return 130
     progress.done()
     if args.summary:
         write_summary(args.summary, result.summary)
     print(json.dumps(result.summary, indent=2))
     return 0
+
+
+def veto_line(entry: dict[str, Any]) -> str:
+    """What `upaa up` says when a veto latches (what to do next) and when a reset clears it."""
+    if entry["reset_tick"] is None:
+        return (f"veto {entry['reason']} latched at supervisor tick {entry['tick']}: "
+                "`upaa reset` to resume, Ctrl-C to end")  # fmt: skip
+    return f"reset at supervisor tick {entry['reset_tick']} cleared veto {entry['reason']}: the push goes on"
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -151,6 +169,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (0: a free one)")
     p.add_argument("--secure", action="store_true",
                    help="usrpwd + access control on the router; every service a client of it")  # fmt: skip
+    p.add_argument("--exit-on-veto", action="store_true",
+                   help="end at the first veto (scripts); by default it waits for `upaa reset`")  # fmt: skip
     add_config_args(p)
     add_fault_args(p)
     p.set_defaults(handler=cmd_up)

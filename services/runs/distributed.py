@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import socket
 import tempfile
@@ -113,6 +114,7 @@ class RunCollector:
         self._order: list[int] = []  # telemetry seqs in arrival order
         self._vetoed: set[int] = set()  # limits seqs that carry veto = true (before the strict decode)
         self._scan: tuple[int, int | None, int] = (0, None, -1)  # end_tick: position, previous, veto seq
+        self.vetoes: list[dict[str, Any]] = []  # every latch {tick, reason, reset_tick}, as the limits say
 
     def attach(self, session: zenoh.Session) -> list[Any]:
         k = Keys(self.cfg.robot.id)
@@ -142,6 +144,7 @@ class RunCollector:
         def limits(seq: int, raw: bytes, obj: dict[str, Any]) -> None:
             if obj.get("veto") is True:
                 self._vetoed.add(seq)
+            self._log_veto(seq, obj)
             self.limits.put(seq, raw)
 
         return [
@@ -150,6 +153,24 @@ class RunCollector:
             session.declare_subscriber(k.telemetry, on("telemetry", telemetry)),
             session.declare_subscriber(k.limits, on("limits", limits)),
         ]
+
+    def _log_veto(self, seq: int, obj: dict[str, Any]) -> None:
+        """A veto starts at the first limits that carry it, and ends at the first after it that do not
+        (a granted reset). One supervisor publishes them in order, so the callback sees them in order."""
+        latched = obj.get("veto") is True
+        open_ = bool(self.vetoes) and self.vetoes[-1]["reset_tick"] is None
+        if latched and not open_:
+            reason = obj.get("veto_reason") if type(obj.get("veto_reason")) is str else ""
+            self.vetoes.append({"tick": seq, "reason": reason, "reset_tick": None})
+        elif not latched and open_ and seq > self.vetoes[-1]["tick"]:
+            self.vetoes[-1] = {**self.vetoes[-1], "reset_tick": seq}
+
+    def vetoed_ticks(self) -> float:
+        """Supervisor ticks spent vetoed so far (infinite while a veto holds): not the scenario's time."""
+        log = list(self.vetoes)
+        if log and log[-1]["reset_tick"] is None:
+            return math.inf
+        return float(sum(v["reset_tick"] - v["tick"] for v in log))
 
     def progress_fields(self) -> dict[str, float]:
         axis = self.cfg.task.axis
@@ -168,11 +189,15 @@ class RunCollector:
                     return lim
         return None
 
-    def end_tick(self, duration_s: float, n_max: int) -> int | None:
+    def end_tick(self, duration_s: float, n_max: int, exit_on_veto: bool = True) -> int | None:
         """The tick where the in-process runner would stop: x_d done, a veto, or the timeout.
 
-        Incremental: each call looks only at the telemetry that arrived since the last one (from the
-        start again if a veto appeared or a telemetry arrived out of seq order)."""
+        exit_on_veto False (`upaa up`): a veto does not end the run, and the ticks spent vetoed (waiting
+        for `upaa reset`) do not count towards the timeout. Incremental: each call looks only at the
+        telemetry that arrived since the last one (from the start again if a veto appeared or a
+        telemetry arrived out of seq order)."""
+        if not exit_on_veto:
+            return self._end_tick_staying_up(duration_s, n_max)
         veto = self.veto()
         veto_seq = veto.seq if veto is not None else -1
         pos, previous, scanned_veto = self._scan
@@ -190,6 +215,23 @@ class RunCollector:
             previous = k
         self._scan = (len(order), previous, veto_seq)
         return None
+
+    def _end_tick_staying_up(self, duration_s: float, n_max: int) -> int | None:
+        n_max = n_max + self.vetoed_ticks()
+        order, pos = self._order[:], self._scan[0]  # a snapshot: the subscriber thread keeps appending
+        for k in order[pos:]:
+            tick = self._ticks.get(k)
+            if tick is None:  # appended to the order a moment before its entry
+                break
+            if tick[0] >= duration_s or k >= n_max - 1:
+                return k
+            pos += 1
+        self._scan = (pos, None, -1)
+        return None
+
+    def last_tick(self) -> int:
+        """The newest telemetry's tick (-1 before the first): where a run ended by Ctrl-C ends."""
+        return max(self._order, default=-1)
 
 
 def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResult:
@@ -334,18 +376,28 @@ class System:
             logs = "\n".join(f"--- {c.name}:\n{c.tail(8)}" for c in self.children)
             raise UpError(f"{dead[0].name} exited with {dead[0].proc.returncode}\n{logs}")
 
-    def wait_for_end(self, progress=None, timeout_s: float | None = None) -> int:
-        """The last tick of the scenario, as the in-process runner would have it."""
+    def wait_for_end(self, progress=None, timeout_s: float | None = None, exit_on_veto: bool = True,
+                     on_veto: Callable[[dict[str, Any]], None] | None = None) -> int:  # fmt: skip
+        """The last tick of the scenario, as the in-process runner would have it.
+
+        exit_on_veto False: a veto waits for `upaa reset` (the wall-clock timeout stands still while
+        vetoed); on_veto(entry) is called once when each veto latches and once when it is reset."""
         duration, n_max = nominal_duration_s(self.cfg.task), max_ticks(self.cfg)
         timeout_s = timeout_s or 120.0 + 20.0 * n_max * self.cfg.robot.dt_s
-        deadline = time.monotonic() + timeout_s
+        deadline, now, told = time.monotonic() + timeout_s, time.monotonic(), []
         while True:
             if self.collector.telemetry and not self.procs.opened:
                 self.procs.open()
-            end = self.collector.end_tick(duration, n_max)
+            end = self.collector.end_tick(duration, n_max, exit_on_veto)
             if end is not None:
                 return end
             self.check_alive()
+            log, before, now = list(self.collector.vetoes), now, time.monotonic()
+            if not exit_on_veto and log and log[-1]["reset_tick"] is None:
+                deadline += now - before  # waiting for a person is not the run being slow
+            for entry in (e for e in log if on_veto is not None and e not in told):
+                told.append(entry)
+                on_veto(entry)
             if time.monotonic() > deadline:
                 raise UpError(f"the run did not finish within {timeout_s:.0f} s")
             if progress is not None and self.collector.telemetry:
@@ -360,6 +412,7 @@ class System:
         veto = self.collector.veto()
         extra["veto_reason"] = veto.veto_reason if veto else ""
         extra["veto_tick"] = veto.seq if veto else -1
+        extra["vetoes"] = list(self.collector.vetoes)
         result = build_result(self.collector, end, extra)
         result.summary["vetoed"] = result.summary["vetoed"] or veto is not None
         return result
@@ -398,10 +451,18 @@ def port_is_free(port: int) -> bool:
 
 def run_distributed(cfg: Config, mode: str = "lockstep", progress=None, lowlatency: bool = False,
                     timeout_s: float | None = None, port: int = 0, on_start=None,
-                    secure: bool = False) -> RunResult:  # fmt: skip
-    """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot."""
+                    secure: bool = False, exit_on_veto: bool = True, on_veto=None) -> RunResult:  # fmt: skip
+    """Run the scenario over Zenoh: router + supervisor + estimator + controller + robot.
+
+    exit_on_veto (scripts, tests, benchmarks): the run ends at the first veto. False (`upaa up`): it
+    waits for `upaa reset` and goes on, and Ctrl-C ends it with the summary of the run so far."""
     with System(cfg, mode, lowlatency, port, secure) as system:
         if on_start is not None:
             on_start(system)
-        end = system.wait_for_end(progress, timeout_s)
+        try:
+            end = system.wait_for_end(progress, timeout_s, exit_on_veto, on_veto)
+        except KeyboardInterrupt:
+            if exit_on_veto or system.collector.last_tick() < 0:
+                raise
+            end = system.collector.last_tick()
         return system.result(end)

@@ -22,7 +22,7 @@ from upaa.services.estimator.core import EstimatorCore
 from upaa.services.robot.core import RtdeCore
 from upaa.services.robot.sim import make_plant
 from upaa.services.runs.series import Series
-from upaa.services.runs.summary import summarize
+from upaa.services.runs.summary import summarize, veto_log
 from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
 
 Progress = Callable[[int, int, dict[str, float]], None]
@@ -118,6 +118,7 @@ def run_inprocess(
     first_veto = cores.supervisor.vetoes[0] if cores.supervisor.vetoes else (-1, "")
     summary["vetoed"] = summary["vetoed"] or first_veto[0] >= 0  # the veto tick ends the run
     summary["veto_tick"], summary["veto_reason"] = first_veto
+    summary["vetoes"] = veto_log(cores.supervisor.vetoes, cores.supervisor.reset_ticks)
     summary.update(cores.supervisor.holds.totals(cores.supervisor.now_s)._asdict())
     return RunResult(summary, data, tuple(digests or ()))
 

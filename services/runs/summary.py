@@ -57,5 +57,14 @@ def summarize(
     }
 
 
+def veto_log(vetoes: list[tuple[int, str]], reset_ticks: list[int]) -> list[dict[str, Any]]:
+    """The summary's `vetoes`: every latch as {tick, reason, reset_tick}, reset_tick the supervisor tick of
+    the reset that cleared it (None while it still holds); vetoes and resets alternate."""
+    return [
+        {"tick": tick, "reason": reason, "reset_tick": reset_ticks[i] if i < len(reset_ticks) else None}
+        for i, (tick, reason) in enumerate(vetoes)
+    ]
+
+
 def write_summary(path: str | Path, summary: dict[str, Any]) -> None:
     Path(path).write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")

@@ -44,7 +44,8 @@ class SupervisorCore:
         self.countdown = 0
         self.veto_reason = ""
         self.veto_tick = -1
-        self.vetoes: list[tuple[int, str]] = []
+        self.vetoes: list[tuple[int, str]] = []  # (tick, reason) of every latch
+        self.reset_ticks: list[int] = []  # the tick of every granted reset
         self.tank_min_j = self.tank_energy_j
         self._drawn_j = 0.0
         self._stored_j = 0.0
@@ -93,6 +94,7 @@ class SupervisorCore:
             self.reset_refused = blocker
             if not blocker:
                 self.veto_reason, self._energy_gap_j, self._offered_excess_j = "", 0.0, 0.0
+                self.reset_ticks.append(k)
                 self._arm(self.cfg.ft.tare_ticks)
         self._advance_lifecycle(inp)
         limits = Limits(

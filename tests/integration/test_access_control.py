@@ -440,7 +440,8 @@ def test_upaa_up_secure_generates_private_credentials_on_first_use(tmp_path):
     """A fresh installation (no secrets folder, no UPAA_SECRETS_DIR): they are made, then used."""
     env = {k: v for k, v in os.environ.items() if k != SECRETS_ENV}
     done = subprocess.run([sys.executable, "-m", "upaa", "up", "--secure", "--mode", "lockstep", "--env",
-                           "pointmass", "--set", "task.distance=0.05", "--port", "0"], cwd=tmp_path, env=env,
+                           "pointmass", "--set", "task.distance=0.05", "--port", "0", "--exit-on-veto"],
+                          cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert not json.loads(done.stdout[done.stdout.index("{") :])["vetoed"]

@@ -364,7 +364,7 @@ def upaa_cli(*args: str) -> subprocess.CompletedProcess:
 def record_upaa_up(out: Path) -> tuple[subprocess.CompletedProcess, str]:
     """`upaa record` for 2 s of a realtime `upaa up`; with the output of `upaa up` if it ended first."""
     port = zenoh_config.free_port()
-    system = procs.start_module("upaa", "up", "--env", "pointmass", "--port", str(port),
+    system = procs.start_module("upaa", "up", "--env", "pointmass", "--port", str(port), "--exit-on-veto",
                                 "--set", "task.distance=1.0")  # fmt: skip
     try:
         system.wait_for_line(r"^upaa up: router on tcp/127\.0\.0\.1:\d+$", timeout_s=120)

@@ -90,8 +90,8 @@ def test_outside_the_checkout_only_upaa_imports_and_python_m_upaa_works(installe
 def test_upaa_sim_and_a_short_upaa_up_run_from_the_wheel_and_agree(installed):
     sim = run(installed, "upaa", "sim", *PUSH, "--quiet", "--summary", "sim.json")
     assert sim.returncode == 0, sim.stderr
-    up = run(installed, "upaa", "up", *PUSH, "--mode", "lockstep", "--port", "0", "--summary", "up.json",
-             timeout_s=600)  # fmt: skip
+    up = run(installed, "upaa", "up", *PUSH, "--mode", "lockstep", "--port", "0", "--exit-on-veto",
+             "--summary", "up.json", timeout_s=600)  # fmt: skip
     assert up.returncode == 0, up.stderr[-3000:]
     s = json.loads((installed.elsewhere / "sim.json").read_text())
     u = json.loads((installed.elsewhere / "up.json").read_text())
