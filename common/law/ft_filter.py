@@ -22,6 +22,7 @@ class FtFilter:
         self.tare = np.zeros(size)
         self.y = np.zeros(size)
         self.frozen = False
+        self._retare: list[np.ndarray] | None = None  # a re-tare's samples, while one is under way
 
     def add_tare_sample(self, u: np.ndarray) -> None:
         """Before running: the last tare_samples samples make the tare (a running mean)."""
@@ -31,6 +32,29 @@ class FtFilter:
         self._sum += u
         self._count += 1
         self.tare = self._sum / self._count
+
+    def begin_retare(self) -> None:
+        """Start a re-tare (`upaa tare`): the next tare_samples samples make the new tare."""
+        self._retare = []
+
+    @property
+    def retaring(self) -> bool:
+        return self._retare is not None
+
+    def add_retare_sample(self, u: np.ndarray) -> bool:
+        """One sample of a re-tare; True once the window is full and the new tare in place. The sensor
+        now reads its tare, so the filter restarts from zero: a run resumed after it starts bumpless."""
+        self._retare.append(u.copy())
+        if len(self._retare) < self.tare_samples:
+            return False
+        tare = np.mean(self._retare, axis=0)
+        self.y[:] = 0.0
+        self.tare, self._retare = tare, None
+        return True
+
+    def abort_retare(self) -> None:
+        """A re-tare cut short (the run started): the old tare stays."""
+        self._retare = None
 
     def update(self, u: np.ndarray) -> np.ndarray:
         """Filter one tared sample; returns the filter state (do not keep a reference)."""

@@ -133,7 +133,10 @@ _SPECS: dict[type, _Spec] = {
                 "stored_j": "f",
                 "tau_s": "fpos",
                 "ft_stale": "bool",
+                "ft_bias": _M,
+                "param_tick": "lseq",
             },
+            version=2,  # 2: ft_bias (upaa tare) and param_tick (upaa param set)
         ),
         _spec(Stop, "stop", {"seq": "seq", "reason": "str"}),
         _spec(Veto, "veto", {"seq": "seq", "reason": "str", "t_monotonic": "f"}),

@@ -78,6 +78,19 @@ class Keys:
     def reset(self) -> str:
         return self.key("supervisor/reset")
 
+    @property
+    def tare(self) -> str:
+        """The controller's queryable for `upaa tare` (the operator's)."""
+        return self.key("controller/tare")
+
+    def params(self, service: str) -> str:
+        """The queryable listing a service's live parameters (`upaa param list|get`)."""
+        return self.key(f"{check_name('service', service)}/params")
+
+    def param_set(self, service: str) -> str:
+        """The queryable changing one of a service's live parameters (`upaa param set`, the operator's)."""
+        return self.key(f"{check_name('service', service)}/params/set")
+
     def status(self, service: str) -> str:
         """The queryable answering with a Status message."""
         return self.key(f"{check_name('service', service)}/status")

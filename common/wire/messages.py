@@ -140,6 +140,8 @@ class Telemetry:
     stored_j: float  # cumulative energy offered to the tank (before the T+ cap) [J]
     tau_s: float = 0.0  # task clock after this tick [s]: x_d(tau) is the reference
     ft_stale: bool = False  # the F/T source went silent: the controller froze (the supervisor vetoes)
+    ft_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (m,) the F/T tare subtracted [N]
+    param_tick: int = -1  # the tick of the newest live parameter change this controller took (-1: none)
 
 
 @dataclass(frozen=True, slots=True)

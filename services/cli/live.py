@@ -1,4 +1,4 @@
-"""`upaa kill|reset|status|topics|echo|hz`: the tools against a running system."""
+"""`upaa kill|reset|tare|status|topics|echo|hz`: the tools against a running system."""
 
 from __future__ import annotations
 
@@ -13,12 +13,13 @@ from upaa.services.cli.options import add_router_args
 TOOLS = {
     "kill": "latch a veto (the kill switch)",
     "reset": "clear a latched veto",
+    "tare": "re-tare the F/T sensor (not while RUNNING; during a HOLD or a veto, or before the run)",
     "status": "liveliness and status of every service",
     "topics": "keys seen, with rates",
     "echo": "print decoded messages as JSON lines",
     "hz": "measure a key's rate",
 }
-OPERATOR_TOOLS = ("kill", "reset")  # the operator's identity in secure mode; the rest observe
+OPERATOR_TOOLS = ("kill", "reset", "tare")  # the operator's identity in secure mode; the rest observe
 
 
 def status_table(rows) -> str:
@@ -77,6 +78,8 @@ def run_tool(args: argparse.Namespace) -> int:
         print(json.dumps(client.kill(ep, rid, reason=args.reason, auth=auth)._asdict()))
     elif args.command == "reset":
         print(json.dumps(client.reset(ep, rid, auth=auth)._asdict()))
+    elif args.command == "tare":
+        return answered(client.tare(ep, rid, auth=auth), "tare")
     elif args.command == "status":
         rows = client.status(ep, rid, auth=auth)
         print(json.dumps(status_objects(rows)) if args.json else status_table(rows))
@@ -96,6 +99,20 @@ def run_tool(args: argparse.Namespace) -> int:
         periods = f"mean {ms[0]}, min {ms[1]}, max {ms[2]}"
         print(f"{r.key}: {r.rate_hz:.1f} Hz over {r.count} messages (period {periods} ms)")
     return 0
+
+
+def answered(replies: list[dict[str, Any]], what: str) -> int:
+    """Print each service's reply as a JSON line: 0 if all accepted, 1 if one refused or none answered."""
+    for reply in replies:
+        print(json.dumps(reply))
+    if not replies:
+        print(
+            f"upaa {what}: no service answered (none running, or this identity may not ask)", file=sys.stderr
+        )
+    refused = [r for r in replies if not r.get("accepted")]
+    for r in refused:
+        print(f"upaa {what}: {r.get('service')} refused: {r.get('reason')}", file=sys.stderr)
+    return 0 if replies and not refused else 1
 
 
 def add_parsers(sub: Any) -> None:

@@ -34,6 +34,18 @@ class ControllerOutput(NamedTuple):
     telemetry: Telemetry
 
 
+class TareOutcome(NamedTuple):
+    """How a `upaa tare` ended: at which tick, whether the new tare is in place, and why not."""
+
+    tick: int
+    accepted: bool
+    reason: str  # "" when accepted
+    bias_n: tuple[float, ...]  # the tare subtracted from the F/T wrench after it [N]
+
+
+RUNNING_REFUSAL = "the system is RUNNING (pushing): tare only while not RUNNING or during a HOLD"
+
+
 class ControllerCore:
     """Adaptive admittance (eqs. 2, 5-8, 23) behind the power valves (19-21) the supervisor approved.
 
@@ -65,6 +77,10 @@ class ControllerCore:
         self.fault_underreport = faults.schedule(specs, "controller.underreport_energy")
         self.fault_stale = faults.schedule(specs, "controller.stale_limits")
         self.fault_alpha = faults.schedule(specs, "controller.ignore_alpha")
+        self.tare_requests = 0  # raised by the shell for each `upaa tare`; taken at the next tick
+        self._tares_taken = 0
+        self.tare_outcome: TareOutcome | None = None
+        self.param_tick = -1  # the tick of the newest live parameter change
 
     @classmethod
     def for_robot(cls, cfg: Config) -> ControllerCore:
@@ -85,17 +101,39 @@ class ControllerCore:
         p_meas, r_meas = self.kin.forward(state.actual_q)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
+        if self.tare_requests != self._tares_taken:
+            self._tares_taken = self.tare_requests
+            self._begin_tare(state.seq, running, ft_stale)
         if not running:
             out = self._hold(state, limits, p_meas, r_meas, w_meas)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
             self.started = True
             self.ft.reset_output()
+        if self.ft.retaring:  # RUNNING came before the window was full
+            self.ft.abort_retare()
+            self._end_tare(
+                state.seq, "RUNNING began before ft.tare_ticks samples were taken: the old tare stays"
+            )
         return self._run(state, limits, w_meas)
+
+    def _begin_tare(self, k: int, running: bool, ft_stale: bool) -> None:
+        """`upaa tare` at tick k: refused while RUNNING or the sensor is silent; else the next
+        ft.tare_ticks samples make the new tare."""
+        if running or ft_stale:
+            self._end_tare(k, RUNNING_REFUSAL if running else "the F/T source is silent: nothing to tare on")
+        else:
+            self.ft.begin_retare()
+
+    def _end_tare(self, k: int, refused: str = "") -> None:
+        self.tare_outcome = TareOutcome(k, not refused, refused, tuple(float(v) for v in self.ft.tare))
 
     def _hold(self, state, limits, p_meas, r_meas, w_meas) -> ControllerOutput:
         """Not running: no task clock, no adaptation; follow the measured pose; tare the sensor."""
-        if not self.started:
+        if self.ft.retaring:
+            if self.ft.add_retare_sample(w_meas):
+                self._end_tare(state.seq)
+        elif not self.started:
             self.ft.add_tare_sample(w_meas)
         self.anchor(p_meas, r_meas)
         ref = reference_at(self.cfg.task, self.origin, self.tau)
@@ -106,7 +144,8 @@ class ControllerCore:
             x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
             eps=zeros, w_ext=zeros, w_bar=zeros, kd=kd, kp=self.kp, w_ff=self.w_ff, p=zeros,
             gamma=ones, gamma_star=ones, alpha=limits.alpha, w_c_star=zeros, d=0.0,
-            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau,
+            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
+            param_tick=self.param_tick,
         )  # fmt: skip
         qd = self.ik(state.actual_q, zeros, p_meas, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
@@ -143,7 +182,7 @@ class ControllerCore:
             x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
             w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
             alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
-            tau_s=self.tau,
+            tau_s=self.tau, ft_bias=self.ft.tare, param_tick=self.param_tick,
         )  # fmt: skip
         self.adm = admittance.euler_step(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
         self.kp, self.w_ff = adaptation.adapt(

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import replace
+from typing import Any
 
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
@@ -12,6 +14,9 @@ from upaa.services.controller.core import ControllerCore, ControllerOutput
 from upaa.services.controller.ft_source import HeldWrench, make_ft_source
 from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
 from upaa.services.shell.realtime import GcPacer, Samples
+
+log = logging.getLogger("upaa.controller")
+TARE_WAIT_S = 5.0  # how long `upaa tare` waits for its window (50 ticks are 0.1 s)
 
 
 class ControllerShell:
@@ -44,11 +49,26 @@ class ControllerShell:
         self.ready, self.busy = threading.Event(), threading.Lock()
         self.failed: list[BaseException] = []
         node.metrics_fn = self.metrics
+        node.answer(k.tare, self.on_tare)
 
     def metrics(self) -> dict[str, float]:
         """The hot path's timings, computed when the status is asked for."""
         pacer = self.pacer.metrics() if self.pacer else {}
-        return {**self.wait.percentiles_us("wait"), **self.compute.percentiles_us("compute"), **pacer}
+        bias = {f"ft_bias_{a}_n": float(v) for a, v in zip("xyz", self.core.ft.tare, strict=True)}
+        return {**self.wait.percentiles_us("wait"), **self.compute.percentiles_us("compute"), **pacer, **bias}
+
+    def on_tare(self, payload: bytes) -> dict[str, Any]:
+        """`upaa tare`: taken at the next tick; the reply waits for the window of ft.tare_ticks samples."""
+        before = self.core.tare_outcome
+        self.core.tare_requests += 1
+        deadline = time.monotonic() + TARE_WAIT_S
+        while self.core.tare_outcome is before and time.monotonic() < deadline:
+            time.sleep(0.005)
+        out = self.core.tare_outcome
+        if out is before:
+            return {"service": "controller", "accepted": False, "reason": f"no tick within {TARE_WAIT_S:g} s"}
+        (log.info if out.accepted else log.warning)("tare at tick %d: %s", out.tick, out.reason or out.bias_n)
+        return {"service": "controller", "source": self.cfg.ft.source, **out._asdict()}
 
     def publish(self, out: ControllerOutput, t0: float | None = None) -> None:
         self.put_speedj(out.speedj)  # speedj first: it is on the robot's critical path

@@ -202,3 +202,33 @@ def reset(endpoint: str, robot_id: str, source: str = "cli", wait_s: float = 1.0
           auth: Credentials | None = None) -> Sent:  # fmt: skip
     """Put a Reset on upaa/<id>/supervisor/reset."""
     return _put(endpoint, Keys(robot_id).reset, lambda: Reset(time.monotonic(), source), wait_s, auth)
+
+
+MAX_REPLY = 64 * 1024  # bytes of a command's JSON reply read at most
+
+
+def ask(endpoint: str, key: str, request: dict[str, Any] | None = None, timeout_s: float = 10.0,
+        auth: Credentials | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """The JSON replies to a command query (tare, param) on key, one per service that answered. A denied
+    query (secure mode, a wrong identity) gets no reply: an empty list."""
+    payload = json.dumps(request).encode() if request is not None else None
+    out = []
+    with zenoh_config.session(_client(endpoint, auth)) as s:
+        for reply in s.get(key, payload=payload, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            raw = reply.ok.payload.to_bytes()
+            try:
+                doc = json.loads(raw) if len(raw) <= MAX_REPLY else None
+            except ValueError:
+                doc = None
+            if isinstance(doc, dict):
+                out.append(doc)
+    return out
+
+
+def tare(
+    endpoint: str, robot_id: str, timeout_s: float = 10.0, auth: Credentials | None = None
+) -> list[dict]:
+    """Ask the controller to re-tare its F/T sensor; its reply says at which tick, or why not."""
+    return ask(endpoint, Keys(robot_id).tare, {}, timeout_s, auth)

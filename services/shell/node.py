@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -30,6 +31,7 @@ MODES = ("realtime", "lockstep")
 DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
 PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
 ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+MAX_QUERY = 4096  # bytes of a command query's payload (param set, tare) read at most
 
 
 class DeadlockError(RuntimeError):
@@ -174,6 +176,34 @@ class Node:
         """Declare the liveliness token and answer status queries (after the subscribers exist)."""
         self._handles.append(self.session.liveliness().declare_token(self.keys.alive(self.service)))
         self._handles.append(self.session.declare_queryable(self.keys.status(self.service), self._on_status))
+
+    def answer(self, key: str, handler: Callable[[bytes], dict[str, Any]]) -> None:
+        """Answer queries on key with handler(payload) as a JSON document, from a thread of this service:
+        never in Zenoh's callback threads, which carry the hot path (a handler may wait for a tick)."""
+        queryable = self.session.declare_queryable(key)
+        self._handles.append(queryable)
+
+        def loop() -> None:
+            while not self.stop.is_set():
+                try:
+                    query = queryable.try_recv()
+                except Exception:  # undeclared: the service is closing
+                    return
+                if query is None:
+                    self.stop.wait(0.02)
+                    continue
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    reply = handler(payload[:MAX_QUERY])
+                except Exception as exc:  # a bad request never ends the service
+                    log.warning("%s: query on %s failed: %s", self.service, key, exc)
+                    reply = {"service": self.service, "accepted": False, "reason": f"failed: {exc}"}
+                query.reply(
+                    query.key_expr, json.dumps(reply).encode(), encoding=zenoh.Encoding("application/json")
+                )
+                query.drop()
+
+        threading.Thread(target=loop, name=f"{self.service}-{key.rsplit('/', 1)[-1]}", daemon=True).start()
 
     def _on_status(self, query: zenoh.Query) -> None:
         # reply on our own key: on the query's key (upaa/r0/*/status) it would hide who answered

@@ -19,6 +19,7 @@ from tests.integration import procs
 from upaa.common.config import load_config
 from upaa.common.wire import codec
 from upaa.common.wire.messages import Kill, Message, Reset, SpeedJ, Veto
+from upaa.services.controller.core import RUNNING_REFUSAL
 from upaa.services.runs.distributed import System
 from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config as zc
@@ -360,6 +361,18 @@ def running(system: System, timeout_s: float = 20.0) -> None:
     lifecycle, err = supervisor_state(system)
     assert lifecycle != "STOPPED" or err.startswith("veto kill "), f"the supervisor is STOPPED ({err!r})"
     _wait(lambda: supervisor_state(system)[0] == "RUNNING", timeout_s, "the supervisor to be RUNNING")
+
+
+def test_only_the_operator_may_ask_for_a_tare(held):
+    """A denied query gets no reply at all; the operator's reaches the controller, which refuses it
+    while RUNNING (the system holds still, but it is RUNNING)."""
+    running(held)
+    ep, rid = held.endpoint, held.cfg.robot.id
+    assert tools.tare(ep, rid, 3.0, auth=held.credentials("observer")) == []
+    assert tools.tare(ep, rid, 3.0, auth=held.credentials("controller")) == []
+    (reply,) = tools.tare(ep, rid, 10.0, auth=held.credentials("operator"))
+    assert reply["service"] == "controller" and not reply["accepted"]
+    assert reply["reason"] == RUNNING_REFUSAL, reply
 
 
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):

@@ -66,6 +66,8 @@ def telemetry(m: int = 6):
         FIN,
         st.floats(0.0, 1e6),
         st.booleans(),
+        a,
+        st.integers(-1, 2**31),
     )
 
 
@@ -129,6 +131,8 @@ def sample(cls):
             0.0,
             1.5,
             False,
+            np.full(6, 0.5),
+            7,
         ),
         Stop: Stop(3, "test"),
         Veto: Veto(3, "power_margin", 12.5),
