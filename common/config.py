@@ -96,6 +96,8 @@ class ScenarioConfig:
     seed: int = num(0, 2**31 - 1, 0)
     # injected faults, NAME@START[+DURATION] each (common/faults.py, docs/faults.md); --fault appends
     faults: tuple = field(default=(), metadata={"faults": True})
+    # live parameter changes at ticks, TICK:KEY=VALUE each (common/params.py); --param-at appends
+    params_at: tuple = field(default=(), metadata={"params_at": True})
 
 
 @dataclass(frozen=True)
@@ -179,6 +181,11 @@ class SupervisorConfig:
 
 
 @dataclass(frozen=True)
+class LiveConfig:
+    ramp_s: float = num(0.0, 60.0, 0.5)  # `upaa param set` and --param-at: a gain ramps over this [s]
+
+
+@dataclass(frozen=True)
 class Config:
     robot: RobotConfig = RobotConfig()
     scenario: ScenarioConfig = ScenarioConfig()
@@ -187,6 +194,7 @@ class Config:
     tank: TankConfig = TankConfig()
     ft: FtConfig = FtConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
+    live: LiveConfig = LiveConfig()
 
     def __post_init__(self) -> None:
         c, t = self.controller, self.tank
@@ -306,6 +314,8 @@ def _check_field(key: str, f: dataclasses.Field, value: Any) -> Any:
     meta, default = f.metadata, f.default
     if "faults" in meta:
         return _check_faults(key, value)
+    if "params_at" in meta:
+        return _check_params_at(key, value)
     if "rows" in meta:
         return _check_rows(key, value, *meta["rows"])
     if "choices" in meta:
@@ -344,6 +354,18 @@ def _check_faults(key: str, value: Any) -> tuple[str, ...]:
     return tuple(value)
 
 
+def _check_params_at(key: str, value: Any) -> tuple[str, ...]:
+    """A list of TICK:SECTION.NAME=VALUE strings; whether each key may change live, and its value, are
+    checked where they are applied (common/params.py), against the configuration they change."""
+    if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{key} must be a list of strings TICK:KEY=VALUE, got {value!r}")
+    for spec in value:
+        tick, colon, rest = spec.partition(":")
+        if not (colon and tick.strip().isdigit() and "." in rest.partition("=")[0] and "=" in rest):
+            raise ConfigError(f"{key}: {spec!r} must have the form TICK:SECTION.NAME=VALUE")
+    return tuple(value)
+
+
 def _check_rows(key: str, value: Any, kind: type[NamedTuple], ranges: Sequence[tuple[float, float]]) -> tuple:
     """A list of rows of len(ranges) numbers each, the i-th in ranges[i], as a tuple of kind."""
     names = list(kind._fields)
@@ -362,12 +384,14 @@ def _check_rows(key: str, value: Any, kind: type[NamedTuple], ranges: Sequence[t
     )
 
 
-def with_faults(cfg: Config, specs: Sequence[str]) -> Config:
-    """cfg with specs appended to scenario.faults (what --fault does), checked as every key is."""
-    if not specs:
+def with_faults(cfg: Config, specs: Sequence[str], params_at: Sequence[str] = ()) -> Config:
+    """cfg with specs appended to scenario.faults (what --fault does) and params_at to scenario.params_at
+    (--param-at), checked as every key is."""
+    if not specs and not params_at:
         return cfg
     tree = cfg.to_dict()
     tree["scenario"]["faults"] = [*cfg.scenario.faults, *specs]
+    tree["scenario"]["params_at"] = [*cfg.scenario.params_at, *params_at]
     return from_tree(tree)
 
 

@@ -15,7 +15,7 @@ class FtFilter:
     """
 
     def __init__(self, size: int, cutoff_hz: float, dt: float, tare_samples: int) -> None:
-        self.a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self.set_cutoff(cutoff_hz, dt)
         self.tare_samples = tare_samples
         self._sum = np.zeros(size)
         self._count = 0
@@ -32,6 +32,10 @@ class FtFilter:
         self._sum += u
         self._count += 1
         self.tare = self._sum / self._count
+
+    def set_cutoff(self, cutoff_hz: float, dt: float) -> None:
+        """The cut-off [Hz]; a change keeps the filter state, so the output stays continuous."""
+        self.a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
 
     def begin_retare(self) -> None:
         """Start a re-tare (`upaa tare`): the next tare_samples samples make the new tare."""

@@ -14,6 +14,7 @@ from upaa.common.wire.messages import (
     Lifecycle,
     Limits,
     Message,
+    ParamChange,
     PPlus,
     Reset,
     RobotState,
@@ -139,6 +140,11 @@ _SPECS: dict[type, _Spec] = {
             version=2,  # 2: ft_bias (upaa tare) and param_tick (upaa param set)
         ),
         _spec(Stop, "stop", {"seq": "seq", "reason": "str"}),
+        _spec(
+            ParamChange,
+            "param_change",
+            {"seq": "seq", "service": "str", "key": "str", "value": "str", "ramp_s": "fpos"},
+        ),  # fmt: skip
         _spec(Veto, "veto", {"seq": "seq", "reason": "str", "t_monotonic": "f"}),
         _spec(Kill, "kill", {"t_monotonic": "f", "source": "str", "reason": "str"}),
         _spec(Reset, "reset", {"t_monotonic": "f", "source": "str"}),

@@ -91,6 +91,10 @@ class Keys:
         """The queryable changing one of a service's live parameters (`upaa param set`, the operator's)."""
         return self.key(f"{check_name('service', service)}/params/set")
 
+    def param_change(self, service: str) -> str:
+        """Where a service publishes each live parameter change it took (ParamChange), for the record."""
+        return self.key(f"{check_name('service', service)}/param_change")
+
     def status(self, service: str) -> str:
         """The queryable answering with a Status message."""
         return self.key(f"{check_name('service', service)}/status")
@@ -107,6 +111,10 @@ class Keys:
     @property
     def all_status(self) -> str:
         return self.key("*/status")
+
+    @property
+    def all_params(self) -> str:
+        return self.key("*/params")
 
     @property
     def all_alive(self) -> str:

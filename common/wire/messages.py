@@ -145,6 +145,17 @@ class Telemetry:
 
 
 @dataclass(frozen=True, slots=True)
+class ParamChange:
+    """A live parameter change a service took at tick seq (`upaa param set`, --param-at), for the record."""
+
+    seq: int  # the service's tick at which it takes effect
+    service: str
+    key: str  # dotted, e.g. controller.beta_p
+    value: str  # JSON of the new value (a number, or a list per axis)
+    ramp_s: float  # how long it ramps [s]; 0: at once
+
+
+@dataclass(frozen=True, slots=True)
 class Stop:
     """Protective stop request."""
 
@@ -201,4 +212,17 @@ class Status:
     metrics: dict[str, float] = field(default_factory=dict)  # e.g. the robot's latency figures
 
 
-Message = RobotState | SpeedJ | Limits | PPlus | Telemetry | Stop | Veto | Kill | Reset | Truth | Status
+Message = (
+    RobotState
+    | SpeedJ
+    | Limits
+    | PPlus
+    | Telemetry
+    | Stop
+    | Veto
+    | Kill
+    | Reset
+    | Truth
+    | Status
+    | ParamChange
+)

@@ -1,4 +1,4 @@
-"""`upaa kill|reset|tare|status|topics|echo|hz`: the tools against a running system."""
+"""`upaa kill|reset|tare|param|status|topics|echo|hz`: the tools against a running system."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ TOOLS = {
     "kill": "latch a veto (the kill switch)",
     "reset": "clear a latched veto",
     "tare": "re-tare the F/T sensor (not while RUNNING; during a HOLD or a veto, or before the run)",
+    "param": "list, get or set the live parameters (set ramps gains over --ramp-s)",
     "status": "liveliness and status of every service",
     "topics": "keys seen, with rates",
     "echo": "print decoded messages as JSON lines",
@@ -73,13 +74,16 @@ def run_tool(args: argparse.Namespace) -> int:
     from upaa.services.shell import client
 
     ep, rid = args.router, args.robot
-    auth = credentials_from(args, "operator" if args.command in OPERATOR_TOOLS else "observer")
+    operator = args.command in OPERATOR_TOOLS or getattr(args, "action", "") == "set"
+    auth = credentials_from(args, "operator" if operator else "observer")
     if args.command == "kill":
         print(json.dumps(client.kill(ep, rid, reason=args.reason, auth=auth)._asdict()))
     elif args.command == "reset":
         print(json.dumps(client.reset(ep, rid, auth=auth)._asdict()))
     elif args.command == "tare":
         return answered(client.tare(ep, rid, auth=auth), "tare")
+    elif args.command == "param":
+        return run_param(args, auth)
     elif args.command == "status":
         rows = client.status(ep, rid, auth=auth)
         print(json.dumps(status_objects(rows)) if args.json else status_table(rows))
@@ -99,6 +103,32 @@ def run_tool(args: argparse.Namespace) -> int:
         periods = f"mean {ms[0]}, min {ms[1]}, max {ms[2]}"
         print(f"{r.key}: {r.rate_hz:.1f} Hz over {r.count} messages (period {periods} ms)")
     return 0
+
+
+def run_param(args: argparse.Namespace, auth) -> int:
+    from upaa.common.params import owners
+    from upaa.services.shell import client
+
+    if args.action != "list" and (args.key is None or (args.action == "set") != (args.value is not None)):
+        print("upaa param: get takes KEY, set takes KEY VALUE", file=sys.stderr)
+        return 2
+    if args.action == "set":
+        replies = client.param_set(args.router, args.robot, args.key, args.value, args.ramp_s, auth=auth)
+        return answered(replies, "param set")
+    if args.action == "get":
+        owners(args.key)  # ConfigError: the reason this key cannot change live
+    rows = [p for p in client.param_list(args.router, args.robot, auth=auth)
+            if args.action == "list" or p["key"] == args.key]  # fmt: skip
+    if args.json or args.action == "get":
+        print(json.dumps(rows))
+    else:
+        print(f"{'key':<34} {'value':<28} {'range':<16} {'kind':<6} service")
+        for p in rows:
+            value = json.dumps(p["value"])
+            print(f"{p['key']:<34} {value:<28} {json.dumps(p['range']):<16} {p['kind']:<6} {p['service']}")
+    if not rows:
+        print("upaa param: no service answered", file=sys.stderr)
+    return 0 if rows else 1
 
 
 def answered(replies: list[dict[str, Any]], what: str) -> int:
@@ -124,11 +154,19 @@ def add_parsers(sub: Any) -> None:
         if name == "status":
             p.add_argument("--service", help="exit 1 unless this service (or router) is alive (healthchecks)")
             p.add_argument("--json", action="store_true", help="one JSON object per service, in a list")
+        if name == "param":
+            p.add_argument("action", choices=["list", "get", "set"])
+            p.add_argument("key", nargs="?", help="get, set: a dotted key, e.g. controller.beta_p")
+            p.add_argument("value", nargs="?", help="set: the value, as --set takes it (a number or [list])")
+            p.add_argument(
+                "--ramp-s", type=float, help="set: ramp a gain over this long (default live.ramp_s)"
+            )
+            p.add_argument("--json", action="store_true", help="list: JSON instead of a table")
         if name in ("echo", "hz"):
             p.add_argument("key", help="e.g. robot/state or upaa/r0/robot/state")
         if name == "echo":
             p.add_argument("--count", type=int, help="stop after this many messages")
         if name in ("topics", "hz"):
             p.add_argument("--duration", type=float, default=2.0 if name == "topics" else 5.0)
-        add_auth_args(p, "operator" if name in OPERATOR_TOOLS else "observer")
+        add_auth_args(p, "operator" if name in OPERATOR_TOOLS else "observer (operator for param set)")
         p.set_defaults(handler=cmd_tool)

@@ -6,7 +6,7 @@ import argparse
 import os
 from collections.abc import Sequence
 
-from upaa.common import faults
+from upaa.common import faults, params
 from upaa.common.config import Config, load_config, with_faults
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -37,13 +37,23 @@ def config_from(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
     """The defaults, --config, the environment, --controller, then extra and --set, in that order;
     --fault appends to scenario.faults."""
     cfg = load_config(args.config, [*extra, *args.sets], controller=getattr(args, "controller", None))
-    return with_faults(cfg, getattr(args, "faults", ()))
+    cfg = with_faults(cfg, getattr(args, "faults", ()), getattr(args, "params_at", ()))
+    for spec in cfg.scenario.params_at:  # whether each key may change live, and its value, as --set checks
+        tick, key, text = params.parse_param_at(spec)
+        params.validate(cfg, key, text)
+    return cfg
 
 
 def add_fault_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", dest="faults", action="append", default=[], metavar="NAME@START[+DURATION]",
                    help="inject a fault at START s of tick time, until START+DURATION (repeatable); "
                         "--fault list prints them (docs/faults.md)")  # fmt: skip
+
+
+def add_param_at_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--param-at", dest="params_at", action="append", default=[], metavar="TICK:KEY=VALUE",
+                   help="change a live parameter at tick TICK, ramped over live.ramp_s (repeatable; "
+                        "docs/operating.md)")  # fmt: skip
 
 
 def listed_faults(args: argparse.Namespace) -> bool:

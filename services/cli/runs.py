@@ -19,6 +19,7 @@ from upaa.services.cli.options import (
     SCENARIOS,
     add_config_args,
     add_fault_args,
+    add_param_at_args,
     config_from,
     default_router,
     listed_faults,
@@ -64,6 +65,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     if listed_faults(args):
         return 0
     cfg = config_from(args, scenario_sets(args))
+    if cfg.scenario.params_at and args.mode != "lockstep":
+        print("upaa up: --param-at needs --mode lockstep (realtime ticks differ between services; "
+              "use `upaa param set`)", file=sys.stderr)  # fmt: skip
+        return 2
     progress = ProgressLine(f"up {cfg.controller.kind}/{cfg.scenario.name} ({args.mode})")
 
     def on_veto(entry: dict[str, Any]) -> None:
@@ -142,6 +147,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--frames", metavar="DIR", help="render PNG frames offscreen every 50 ms of sim time")
     add_config_args(p)
     add_fault_args(p)
+    add_param_at_args(p)
     p.set_defaults(handler=cmd_sim)
 
     p = sub.add_parser("run", help="run one process of the system")
@@ -173,4 +179,5 @@ def add_parsers(sub: Any) -> None:
                    help="end at the first veto (scripts); by default it waits for `upaa reset`")  # fmt: skip
     add_config_args(p)
     add_fault_args(p)
+    add_param_at_args(p)
     p.set_defaults(handler=cmd_up)

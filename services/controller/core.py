@@ -13,6 +13,7 @@ from upaa.common.law import adaptation, admittance, tank, valve, wrench
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.law.reference import reference_at
 from upaa.common.model import ik, kinematics
+from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, axes
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
 
@@ -58,10 +59,7 @@ class ControllerCore:
         self.cfg, self.kin, self.ik = cfg, kin, ik
         self.dt = cfg.robot.dt_s
         self.mass = axes(c.mass_kg)
-        self.gains = adaptation.AdaptationGains(
-            axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
-            axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
-        )  # fmt: skip
+        self.gains = adaptation_gains(c)
         self.ft = FtFilter(M_AXES, cfg.ft.filter_hz, self.dt, cfg.ft.tare_ticks)
         self.kp = self.gains.kp0.copy()
         self.w_ff = np.zeros(M_AXES)
@@ -80,6 +78,7 @@ class ControllerCore:
         self.tare_requests = 0  # raised by the shell for each `upaa tare`; taken at the next tick
         self._tares_taken = 0
         self.tare_outcome: TareOutcome | None = None
+        self.params = LiveParams(cfg, "controller")  # `upaa param set` and --param-at, at tick boundaries
         self.param_tick = -1  # the tick of the newest live parameter change
 
     @classmethod
@@ -87,6 +86,18 @@ class ControllerCore:
         """The core with the kinematics and IK of robot.env's robot (pinocchio for the UR10e)."""
         kin = kinematics.for_env(cfg.robot.env)
         return cls(cfg, kin, ik.solver(kin, cfg.controller))
+
+    def configure(self, cfg: Config) -> None:
+        """Live parameters for this tick on: the gains, the F/T cut-off, and task.speed from where x_d is
+        (the origin moves so that x_d stays put; xdot_d follows the ramped speed)."""
+        if cfg.task != self.cfg.task:
+            was, now = (
+                reference_at(self.cfg.task, self.origin, self.tau),
+                reference_at(cfg.task, self.origin, self.tau),
+            )
+            self.origin = self.origin + (was.x_d - now.x_d)
+        self.cfg, self.gains, self.param_tick = cfg, adaptation_gains(cfg.controller), self.params.param_tick
+        self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
 
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
         """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
@@ -98,6 +109,9 @@ class ControllerCore:
 
     def step(self, state: RobotState, limits: Limits, ft_stale: bool = False) -> ControllerOutput:
         """One tick; with ft_stale (the F/T source went silent) it freezes as when not running."""
+        changed = self.params.step(state.seq)
+        if changed is not None:
+            self.configure(changed)
         p_meas, r_meas = self.kin.forward(state.actual_q)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
@@ -195,3 +209,11 @@ class ControllerCore:
         if not np.isfinite(qd).all():
             qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
         return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)
+
+
+def adaptation_gains(c) -> adaptation.AdaptationGains:
+    """The gains of eqs. (6)/(23) and their saturations, per axis."""
+    return adaptation.AdaptationGains(
+        axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
+        axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
+    )  # fmt: skip

@@ -13,6 +13,7 @@ from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore, ControllerOutput
 from upaa.services.controller.ft_source import HeldWrench, make_ft_source
 from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.params import ParamShell
 from upaa.services.shell.realtime import GcPacer, Samples
 
 log = logging.getLogger("upaa.controller")
@@ -50,6 +51,7 @@ class ControllerShell:
         self.failed: list[BaseException] = []
         node.metrics_fn = self.metrics
         node.answer(k.tare, self.on_tare)
+        self.params = ParamShell(node, self.core.params)
 
     def metrics(self) -> dict[str, float]:
         """The hot path's timings, computed when the status is asked for."""
@@ -94,6 +96,7 @@ class ControllerShell:
         self.node.lifecycle = lim.lifecycle
         self.replies.remember(state.seq, out)
         self.publish(out, t0)
+        self.params.publish_new()
         self.pacer.tick()  # after speedj(k) and telemetry(k) are out: off the critical path
 
     def on_state(self, arrival: Arrival) -> None:

@@ -7,6 +7,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law.power_bound import PowerBoundGains, p_plus_step
+from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, axes
 from upaa.common.wire.messages import PPlus, Telemetry
 
@@ -27,9 +28,14 @@ class EstimatorCore:
         self.fault_silent = faults.schedule(cfg.scenario.faults, "estimator.silent")
         self.fault_range = faults.schedule(cfg.scenario.faults, "estimator.out_of_range")
         self.out_of_range = np.full(M_AXES, faults.OUT_OF_RANGE_FACTOR * cfg.controller.p_max)
+        self.params = LiveParams(cfg, "estimator")  # beta_c, gamma_c, p_min, p_max at tick boundaries
 
     def step(self, tel: Telemetry) -> PPlus | None:
         """p_plus(k); None when it publishes nothing (estimator.silent)."""
+        changed = self.params.step(tel.seq, self.p_plus)
+        if changed is not None:
+            self.gains = power_bound_gains(changed)
+            self.p_plus = np.clip(self.p_plus, self.gains.p_min, self.gains.p_max)
         if self.enabled and tel.running:  # adaptation stands still unless running (docs/paper.md)
             self.p_plus = p_plus_step(self.p_plus, tel.gamma, tel.eps, tel.p, self.gains, self.dt)
         t_s = tel.seq * self.dt  # tick time, the clock of the faults (docs/faults.md)

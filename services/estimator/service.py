@@ -8,6 +8,7 @@ from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import PPlus, Telemetry
 from upaa.services.estimator.core import EstimatorCore
 from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.params import ParamShell
 
 
 class EstimatorShell:
@@ -26,12 +27,14 @@ class EstimatorShell:
         node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES,
                        on_arrival=self.on_telemetry if self.inline else None)  # fmt: skip
         self.replies = Replies(node.publisher(node.keys.p_plus))
+        self.params = ParamShell(node, self.core.params)
 
     def handle(self, tel: Telemetry) -> None:
         out = self.core.step(tel)
         self.node.ticks += 1
         if out is not None:  # None: silent (estimator.silent)
             self.replies.send(tel.seq, PPlus(out.seq, out.p_plus_w.copy()))
+        self.params.publish_new()
 
     def on_telemetry(self, arrival: Arrival) -> None:
         """Realtime: each new telemetry(k) at once, in seq order (an older or repeated one is skipped)."""

@@ -232,3 +232,25 @@ def tare(
 ) -> list[dict]:
     """Ask the controller to re-tare its F/T sensor; its reply says at which tick, or why not."""
     return ask(endpoint, Keys(robot_id).tare, {}, timeout_s, auth)
+
+
+def param_list(endpoint: str, robot_id: str, timeout_s: float = 5.0,
+               auth: Credentials | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Every live parameter of every service that answered: key, value, range, kind, owners, service."""
+    replies = ask(endpoint, Keys(robot_id).all_params, None, timeout_s, auth)
+    return sorted((p for r in replies for p in r.get("params", [])), key=lambda p: (p["key"], p["service"]))
+
+
+def param_set(endpoint: str, robot_id: str, key: str, value: str, ramp_s: float | None = None,
+              timeout_s: float = 10.0, auth: Credentials | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Change a live parameter in each service that owns it (common/params.py); each reply names the
+    tick it took effect at, or why it was refused. ConfigError for a key that cannot change live."""
+    from upaa.common.params import owners
+
+    request = {"key": key, "value": value, "ramp_s": ramp_s}
+    keys = Keys(robot_id)
+    return [
+        doc
+        for service in owners(key)
+        for doc in ask(endpoint, keys.param_set(service), request, timeout_s, auth)
+    ]

@@ -9,6 +9,7 @@ import numpy as np
 
 from upaa.common.config import Config
 from upaa.common.law import tank
+from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
 from upaa.services.supervisor.holds import Holds, Verdict
@@ -69,6 +70,7 @@ class SupervisorCore:
         self.holds = Holds(s)
         self.now_s = 0.0
         self._ft_stale_since_s: float | None = None  # when telemetry began to report a silent F/T source
+        self.params = LiveParams(cfg, "supervisor")  # p_min, p_max and the limits, at tick boundaries
 
     @property
     def vetoed(self) -> bool:
@@ -81,6 +83,9 @@ class SupervisorCore:
 
     def step(self, k: int, inp: SupervisorInputs) -> Limits:
         self.now_s = k * self.dt if inp.now_s is None else inp.now_s
+        changed = self.params.step(k, self.p_plus)
+        if changed is not None:
+            self.cfg = changed
         if inp.telemetry is not None:
             self._integrate(inp.telemetry)
         self._approve_p_plus(inp)

@@ -9,6 +9,7 @@ import time
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Kill, Lifecycle, PPlus, Reset, RobotState, Telemetry, Veto
 from upaa.services.shell.node import Arrival, DeadlockError, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.params import ParamShell
 from upaa.services.shell.realtime import Deadline, GcPacer
 from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
 
@@ -37,6 +38,7 @@ class SupervisorShell:
         node.subscribe(k.reset, Reset, self.resets, seq_of=lambda m: 0)
         self.limits = Replies(node.publisher(k.limits))
         self.put_veto = node.publisher(k.veto)
+        self.params = ParamShell(node, self.core.params)
         self.kills_seen = self.resets_seen = 0
         self.seq = 0
         self.fallback_since_s = 0.0
@@ -54,6 +56,7 @@ class SupervisorShell:
         was = self.core.vetoed
         limits = self.core.step(k, inputs)
         self.limits.send(k, limits)
+        self.params.publish_new()
         self.node.lifecycle, self.node.ticks = limits.lifecycle, k + 1
         if inputs.reset and limits.veto:
             self.node.last_error = f"reset refused at tick {k}: {self.core.reset_refused} still fails"
