@@ -31,6 +31,7 @@ MODES = ("realtime", "lockstep")
 DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
 PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
 ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+JSON = zenoh.Encoding("application/json")  # the replies to command queries: documents for a person
 MAX_QUERY = 4096  # bytes of a command query's payload (param set, tare) read at most
 
 
@@ -198,9 +199,7 @@ class Node:
                 except Exception as exc:  # a bad request never ends the service
                     log.warning("%s: query on %s failed: %s", self.service, key, exc)
                     reply = {"service": self.service, "accepted": False, "reason": f"failed: {exc}"}
-                query.reply(
-                    query.key_expr, json.dumps(reply).encode(), encoding=zenoh.Encoding("application/json")
-                )
+                query.reply(key, json.dumps(reply).encode(), encoding=JSON)  # on its own key, as status
                 query.drop()
 
         threading.Thread(target=loop, name=f"{self.service}-{key.rsplit('/', 1)[-1]}", daemon=True).start()

@@ -375,6 +375,19 @@ def test_only_the_operator_may_ask_for_a_tare(held):
     assert reply["reason"] == RUNNING_REFUSAL, reply
 
 
+def test_the_observer_may_list_the_live_parameters_and_only_the_operator_may_set_them(held):
+    ep, rid = held.endpoint, held.cfg.robot.id
+    listed = tools.param_list(ep, rid, auth=held.credentials("observer"))
+    assert {p["service"] for p in listed} == {"controller", "estimator", "supervisor"}, listed
+    before = next(p["value"] for p in listed if p["key"] == "supervisor.tcp_speed_max")
+    for who in ("observer", "controller"):
+        assert tools.param_set(ep, rid, "supervisor.tcp_speed_max", "0.45", auth=held.credentials(who)) == []
+    (done,) = tools.param_set(ep, rid, "supervisor.tcp_speed_max", "0.45", auth=held.credentials("operator"))
+    assert done["accepted"] and done["service"] == "supervisor" and done["tick"] >= 0, done
+    after = tools.param_list(ep, rid, auth=held.credentials("observer"))
+    assert (before, next(p["value"] for p in after if p["key"] == "supervisor.tcp_speed_max")) == (0.5, 0.45)
+
+
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
     running(held)
     _kill_and_reset_rules(held)
