@@ -50,7 +50,7 @@ class ControllerShell:
         self.ready, self.busy = threading.Event(), threading.Lock()
         self.failed: list[BaseException] = []
         node.metrics_fn = self.metrics
-        node.answer(k.tare, self.on_tare)
+        node.answer(k.tare, self.on_tare, exact=True)
         self.params = ParamShell(node, self.core.params)
 
     def metrics(self) -> dict[str, float]:

@@ -178,9 +178,12 @@ class Node:
         self._handles.append(self.session.liveliness().declare_token(self.keys.alive(self.service)))
         self._handles.append(self.session.declare_queryable(self.keys.status(self.service), self._on_status))
 
-    def answer(self, key: str, handler: Callable[[bytes], dict[str, Any]]) -> None:
+    def answer(self, key: str, handler: Callable[[bytes], dict[str, Any]], exact: bool = False) -> None:
         """Answer queries on key with handler(payload) as a JSON document, from a thread of this service:
-        never in Zenoh's callback threads, which carry the hot path (a handler may wait for a tick)."""
+        never in Zenoh's callback threads, which carry the hot path (a handler may wait for a tick).
+
+        exact (the operator's commands): a query on a wildcard that merely matches key (one the access
+        control let through for another key it intersects, such as upaa/r0/*/status) gets no answer."""
         queryable = self.session.declare_queryable(key)
         self._handles.append(queryable)
 
@@ -192,6 +195,9 @@ class Node:
                     return
                 if query is None:
                     self.stop.wait(0.02)
+                    continue
+                if exact and str(query.key_expr) != key:
+                    query.drop()
                     continue
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 try:

@@ -25,7 +25,7 @@ class ParamShell:
         self.put = node.publisher(node.keys.param_change(node.service))
         node.metrics["param_tick"] = -1.0
         node.answer(node.keys.params(node.service), self.on_list)
-        node.answer(node.keys.param_set(node.service), self.on_set)
+        node.answer(node.keys.param_set(node.service), self.on_set, exact=True)
 
     def on_list(self, payload: bytes) -> dict[str, Any]:
         return {"service": self.node.service, "accepted": True, "params": self.live.table()}

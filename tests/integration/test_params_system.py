@@ -60,6 +60,13 @@ def test_param_set_on_a_running_system_names_its_tick_in_the_reply_the_telemetry
         assert rows[("controller.beta_p", "controller")]["value"][1] == 120.0
         (bad,) = client.param_set(ep, rid, "controller.delta", "1000")
         assert not bad["accepted"] and bad["reason"] == "controller.delta must be in [0.0, 100.0], got 1000"
+        # a wildcard query reaches the command queryables too; they answer their exact key only
+        answers = client.ask(ep, f"upaa/{rid}/controller/*", {}, 3.0) + client.ask(
+            ep, f"upaa/{rid}/*/params/*", {}, 3.0
+        )
+        assert [a["service"] for a in answers] == ["controller"] and "params" in answers[0], (
+            answers
+        )  # the list
         status = next(r.status for r in client.status(ep, rid) if r.service == "controller")
         assert status["metrics"]["param_tick"] == reply["tick"]
         assert np.isfinite(status["metrics"]["ft_bias_y_n"])

@@ -58,8 +58,19 @@ def test_observer_puts_nothing_and_sees_everything(acl):
     for message in ("put", "delete", "liveliness_token", "declare_queryable", "reply"):
         assert "observer" not in allowed(acl, message, "upaa/r0/**")
         assert "observer" not in allowed(acl, message, "upaa/r0/@alive/robot")
-    for message in ("declare_subscriber", "query", "liveliness_query"):
+    for message in ("declare_subscriber", "liveliness_query"):
         assert set(zs.IDENTITIES) <= allowed(acl, message, "upaa/r0/robot/state")
+    for key in ("upaa/r0/robot/status", "upaa/r0/*/status", "upaa/r0/supervisor/params", "upaa/r0/*/params"):
+        assert set(zs.IDENTITIES) <= allowed(acl, "query", key)  # status, `upaa param list|get`
+
+
+OWNERS = ("controller", "supervisor", "estimator")
+COMMANDS = ["upaa/r0/controller/tare", *(f"upaa/r0/{s}/params/set" for s in OWNERS)]
+
+
+@pytest.mark.parametrize("key", COMMANDS)
+def test_only_the_operator_may_tare_and_set_a_live_parameter(acl, key):
+    assert allowed(acl, "query", key) == {"operator"}  # a wildcard one: the shell answers exact keys only
     assert set(zs.IDENTITIES) <= allowed(acl, "liveliness_query", "upaa/r0/@alive/*")
     for message in ("put", "reply", "liveliness_token", "declare_subscriber"):
         assert set(zs.IDENTITIES) <= allowed(acl, message, "upaa/r0/robot/state", "egress")
