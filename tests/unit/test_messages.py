@@ -18,6 +18,7 @@ from upaa.common.wire.messages import (
     Kill,
     Lifecycle,
     Limits,
+    ParamChange,
     PPlus,
     Reset,
     RobotState,
@@ -82,6 +83,7 @@ STRATEGIES = {
     Kill: st.builds(Kill, FIN, TEXT, TEXT),
     Reset: st.builds(Reset, FIN, TEXT),
     Truth: st.builds(Truth, SEQ, arr(3)),
+    ParamChange: st.builds(ParamChange, SEQ, TEXT, TEXT, TEXT, POS),
     Status: st.builds(
         Status,
         TEXT,
@@ -139,6 +141,7 @@ def sample(cls):
         Kill: Kill(12.5, "cli", "operator"),
         Reset: Reset(12.5, "cli"),
         Truth: Truth(3, np.zeros(3)),
+        ParamChange: ParamChange(300, "controller", "controller.beta_p", "[0, 160, 0, 0, 0, 0]", 0.5),
         Status: Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid", {"p50_us": 210.0}),
     }[cls]
 
