@@ -17,7 +17,8 @@ from upaa.services.shell import client
 pytestmark = pytest.mark.integration
 
 BIAS_AT_S = 30.0  # robot time [s] at which the sensor gains ft.bias's offset: after start-up, before the tare
-CAN_LSB_N = 1.0 / 32.0  # the CAN frames' force resolution (docs/ft_can.md)
+HOLD_RETRIES = 3
+CAN_LSB_N = 1.0 / 64.0  # the CAN frames' force resolution (docs/ft_can.md)
 
 
 def newest_limits(system: System):
@@ -32,6 +33,22 @@ def newest_telemetry(system: System):
     return system.collector.telemetry[max(system.collector.telemetry)][0]
 
 
+def refused_while_running(system: System) -> dict:
+    """The reply to a tare asked while RUNNING. A HOLD (a stall of the loaded host) between the look at
+    the lifecycle and the controller's tick is the one fail-safe event retried, at most HOLD_RETRIES
+    times: a tare in a HOLD is allowed, or cut short when RUNNING returns."""
+    for _ in range(HOLD_RETRIES):
+        holds = newest_limits(system).holds
+        (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
+        if reply["reason"] == RUNNING_REFUSAL:
+            assert not reply["accepted"]
+            return reply
+        wait_until(system, lambda: running(system), 10.0, "RUNNING after the HOLD")
+        assert newest_limits(system).holds > holds, f"neither refused nor in a HOLD: {reply}"
+        print(f"tare at tick {reply['tick']} met a HOLD ({reply['reason'] or 'accepted'}); asking again")
+    raise AssertionError(f"a HOLD met each of {HOLD_RETRIES} tares asked while RUNNING")
+
+
 @pytest.mark.parametrize("source", ["rtde", "can"])
 def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source):
     still = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600", f'ft.source="{source}"',
@@ -40,8 +57,7 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         ep, rid = system.endpoint, system.cfg.robot.id
         wait_until(system, lambda: running(system), 60.0, "RUNNING")
         assert newest(system)[0].timestamp < BIAS_AT_S - 5.0, "start-up took too long for this test's clock"
-        (refused,) = client.tare(ep, rid)
-        assert not refused["accepted"] and refused["reason"] == RUNNING_REFUSAL, refused
+        refused = refused_while_running(system)
         assert np.allclose(refused["bias_n"], 0.0, atol=CAN_LSB_N)  # the start-up tare of a still sensor
         wait_until(system, lambda: newest(system)[0].timestamp > BIAS_AT_S - 2.0, 60.0, "the robot's clock")
         client.kill(ep, rid)
