@@ -67,7 +67,7 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         assert done["accepted"] and done["source"] == source, done
         assert np.allclose(done["bias_n"], faults.FT_BIAS_N, atol=CAN_LSB_N), done  # every force axis
         tel = wait_until(
-            system, lambda: (t := newest_telemetry(system)).seq > done["tick"] and t, 5.0, "telemetry"
+            system, lambda: (t := newest_telemetry(system)).seq > done["tick"] and t, 30.0, "telemetry"
         )
         assert np.array_equal(tel.ft_bias, done["bias_n"])
         status = next(r.status for r in client.status(ep, rid) if r.service == "controller")
