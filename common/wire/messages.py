@@ -140,6 +140,19 @@ class Telemetry:
     stored_j: float  # cumulative energy offered to the tank (before the T+ cap) [J]
     tau_s: float = 0.0  # task clock after this tick [s]: x_d(tau) is the reference
     ft_stale: bool = False  # the F/T source went silent: the controller froze (the supervisor vetoes)
+    ft_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (m,) the F/T tare subtracted [N]
+    param_tick: int = -1  # the tick of the newest live parameter change this controller took (-1: none)
+
+
+@dataclass(frozen=True, slots=True)
+class ParamChange:
+    """A live parameter change a service took at tick seq (`upaa param set`, --param-at), for the record."""
+
+    seq: int  # the service's tick at which it takes effect
+    service: str
+    key: str  # dotted, e.g. controller.beta_p
+    value: str  # JSON of the new value (a number, or a list per axis)
+    ramp_s: float  # how long it ramps [s]; 0: at once
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,4 +212,17 @@ class Status:
     metrics: dict[str, float] = field(default_factory=dict)  # e.g. the robot's latency figures
 
 
-Message = RobotState | SpeedJ | Limits | PPlus | Telemetry | Stop | Veto | Kill | Reset | Truth | Status
+Message = (
+    RobotState
+    | SpeedJ
+    | Limits
+    | PPlus
+    | Telemetry
+    | Stop
+    | Veto
+    | Kill
+    | Reset
+    | Truth
+    | Status
+    | ParamChange
+)

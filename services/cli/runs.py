@@ -19,6 +19,7 @@ from upaa.services.cli.options import (
     SCENARIOS,
     add_config_args,
     add_fault_args,
+    add_param_at_args,
     config_from,
     default_router,
     listed_faults,
@@ -65,20 +66,42 @@ def cmd_up(args: argparse.Namespace) -> int:
     if listed_faults(args):
         return 0
     cfg = config_from(args, scenario_sets(args))
+    if cfg.scenario.params_at and args.mode != "lockstep":
+        print("upaa up: --param-at needs --mode lockstep (realtime ticks differ between services; "
+              "use `upaa param set`)", file=sys.stderr)  # fmt: skip
+        return 2
     progress = ProgressLine(f"up {cfg.controller.kind}/{cfg.scenario.name} ({args.mode})")
+
+    def on_veto(entry: dict[str, Any]) -> None:
+        progress.done()
+        print(f"upaa up: {veto_line(entry)}", file=sys.stderr, flush=True)
+
     try:
         announce = lambda system: print(f"upaa up: router on {system.endpoint}", file=sys.stderr)  # noqa: E731
         result = run_distributed(cfg, args.mode, progress, lowlatency=args.lowlatency, port=args.port,
-                                 on_start=announce, secure=args.secure, router=args.router)  # fmt: skip
+                                 on_start=announce, secure=args.secure, router=args.router,
+                                 exit_on_veto=args.exit_on_veto, on_veto=on_veto)  # fmt: skip
     except UpError as exc:
         progress.done()
         print(f"upaa up: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # before the first telemetry: nothing to summarize
+        progress.done()
+        print("upaa up: interrupted", file=sys.stderr)
+        return 130
     progress.done()
     if args.summary:
         write_summary(args.summary, result.summary)
     print(json.dumps(result.summary, indent=2))
     return 0
+
+
+def veto_line(entry: dict[str, Any]) -> str:
+    """What `upaa up` says when a veto latches (what to do next) and when a reset clears it."""
+    if entry["reset_tick"] is None:
+        return (f"veto {entry['reason']} latched at supervisor tick {entry['tick']}: "
+                "`upaa reset` to resume, Ctrl-C to end")  # fmt: skip
+    return f"reset at supervisor tick {entry['reset_tick']} cleared veto {entry['reason']}: the push goes on"
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -134,6 +157,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--frames", metavar="DIR", help="render PNG frames offscreen every 50 ms of sim time")
     add_config_args(p)
     add_fault_args(p)
+    add_param_at_args(p)
     p.set_defaults(handler=cmd_sim)
 
     p = sub.add_parser("run", help="run one process of the system")
@@ -177,6 +201,9 @@ def add_parsers(sub: Any) -> None:
     )
     p.add_argument("--secure", action="store_true",
                    help="usrpwd + access control on the router; every service a client of it")  # fmt: skip
+    p.add_argument("--exit-on-veto", action="store_true",
+                   help="end at the first veto (scripts); by default it waits for `upaa reset`")  # fmt: skip
     add_config_args(p)
     add_fault_args(p)
+    add_param_at_args(p)
     p.set_defaults(handler=cmd_up)

@@ -13,6 +13,7 @@ from upaa.common.law import adaptation, admittance, tank, valve, wrench
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.law.reference import reference_at
 from upaa.common.model import ik, kinematics
+from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, axes
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
 
@@ -34,6 +35,18 @@ class ControllerOutput(NamedTuple):
     telemetry: Telemetry
 
 
+class TareOutcome(NamedTuple):
+    """How a `upaa tare` ended: at which tick, whether the new tare is in place, and why not."""
+
+    tick: int
+    accepted: bool
+    reason: str  # "" when accepted
+    bias_n: tuple[float, ...]  # the tare subtracted from the F/T wrench after it [N]
+
+
+RUNNING_REFUSAL = "the system is RUNNING (pushing): tare only while not RUNNING or during a HOLD"
+
+
 class ControllerCore:
     """Adaptive admittance (eqs. 2, 5-8, 23) behind the power valves (19-21) the supervisor approved.
 
@@ -46,10 +59,7 @@ class ControllerCore:
         self.cfg, self.kin, self.ik = cfg, kin, ik
         self.dt = cfg.robot.dt_s
         self.mass = axes(c.mass_kg)
-        self.gains = adaptation.AdaptationGains(
-            axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
-            axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
-        )  # fmt: skip
+        self.gains = adaptation_gains(c)
         self.ft = FtFilter(M_AXES, cfg.ft.filter_hz, self.dt, cfg.ft.tare_ticks)
         self.kp = self.gains.kp0.copy()
         self.w_ff = np.zeros(M_AXES)
@@ -65,12 +75,29 @@ class ControllerCore:
         self.fault_underreport = faults.schedule(specs, "controller.underreport_energy")
         self.fault_stale = faults.schedule(specs, "controller.stale_limits")
         self.fault_alpha = faults.schedule(specs, "controller.ignore_alpha")
+        self.tare_requests = 0  # raised by the shell for each `upaa tare`; taken at the next tick
+        self._tares_taken = 0
+        self.tare_outcome: TareOutcome | None = None
+        self.params = LiveParams(cfg, "controller")  # `upaa param set` and --param-at, at tick boundaries
+        self.param_tick = -1  # the tick of the newest live parameter change
 
     @classmethod
     def for_robot(cls, cfg: Config) -> ControllerCore:
         """The core with the kinematics and IK of robot.env's robot (pinocchio for the UR10e)."""
         kin = kinematics.for_env(cfg.robot.env)
         return cls(cfg, kin, ik.solver(kin, cfg.controller))
+
+    def configure(self, cfg: Config) -> None:
+        """Live parameters for this tick on: the gains, the F/T cut-off, and task.speed from where x_d is
+        (the origin moves so that x_d stays put; xdot_d follows the ramped speed)."""
+        if cfg.task != self.cfg.task:
+            was, now = (
+                reference_at(self.cfg.task, self.origin, self.tau),
+                reference_at(cfg.task, self.origin, self.tau),
+            )
+            self.origin = self.origin + (was.x_d - now.x_d)
+        self.cfg, self.gains, self.param_tick = cfg, adaptation_gains(cfg.controller), self.params.param_tick
+        self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
 
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
         """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
@@ -82,20 +109,45 @@ class ControllerCore:
 
     def step(self, state: RobotState, limits: Limits, ft_stale: bool = False) -> ControllerOutput:
         """One tick; with ft_stale (the F/T source went silent) it freezes as when not running."""
+        changed = self.params.step(state.seq)
+        if changed is not None:
+            self.configure(changed)
         p_meas, r_meas = self.kin.forward(state.actual_q)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
+        if self.tare_requests != self._tares_taken:
+            self._tares_taken = self.tare_requests
+            self._begin_tare(state.seq, running, ft_stale)
         if not running:
             out = self._hold(state, limits, p_meas, r_meas, w_meas)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
             self.started = True
             self.ft.reset_output()
+        if self.ft.retaring:  # RUNNING came before the window was full
+            self.ft.abort_retare()
+            self._end_tare(
+                state.seq, "RUNNING began before ft.tare_ticks samples were taken: the old tare stays"
+            )
         return self._run(state, limits, w_meas)
+
+    def _begin_tare(self, k: int, running: bool, ft_stale: bool) -> None:
+        """`upaa tare` at tick k: refused while RUNNING or the sensor is silent; else the next
+        ft.tare_ticks samples make the new tare."""
+        if running or ft_stale:
+            self._end_tare(k, RUNNING_REFUSAL if running else "the F/T source is silent: nothing to tare on")
+        else:
+            self.ft.begin_retare()
+
+    def _end_tare(self, k: int, refused: str = "") -> None:
+        self.tare_outcome = TareOutcome(k, not refused, refused, tuple(float(v) for v in self.ft.tare))
 
     def _hold(self, state, limits, p_meas, r_meas, w_meas) -> ControllerOutput:
         """Not running: no task clock, no adaptation; follow the measured pose; tare the sensor."""
-        if not self.started:
+        if self.ft.retaring:
+            if self.ft.add_retare_sample(w_meas):
+                self._end_tare(state.seq)
+        elif not self.started:
             self.ft.add_tare_sample(w_meas)
         self.anchor(p_meas, r_meas)
         ref = reference_at(self.cfg.task, self.origin, self.tau)
@@ -106,7 +158,8 @@ class ControllerCore:
             x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
             eps=zeros, w_ext=zeros, w_bar=zeros, kd=kd, kp=self.kp, w_ff=self.w_ff, p=zeros,
             gamma=ones, gamma_star=ones, alpha=limits.alpha, w_c_star=zeros, d=0.0,
-            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau,
+            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
+            param_tick=self.param_tick,
         )  # fmt: skip
         qd = self.ik(state.actual_q, zeros, p_meas, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
@@ -143,7 +196,7 @@ class ControllerCore:
             x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
             w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
             alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
-            tau_s=self.tau,
+            tau_s=self.tau, ft_bias=self.ft.tare, param_tick=self.param_tick,
         )  # fmt: skip
         self.adm = admittance.euler_step(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
         self.kp, self.w_ff = adaptation.adapt(
@@ -156,3 +209,11 @@ class ControllerCore:
         if not np.isfinite(qd).all():
             qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
         return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)
+
+
+def adaptation_gains(c) -> adaptation.AdaptationGains:
+    """The gains of eqs. (6)/(23) and their saturations, per axis."""
+    return adaptation.AdaptationGains(
+        axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
+        axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
+    )  # fmt: skip

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -31,6 +32,8 @@ MODES = ("realtime", "lockstep")
 DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
 PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
 ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+JSON = zenoh.Encoding("application/json")  # the replies to command queries: documents for a person
+MAX_QUERY = 4096  # bytes of a command query's payload (param set, tare) read at most
 
 
 class DeadlockError(RuntimeError):
@@ -175,6 +178,38 @@ class Node:
         """Declare the liveliness token and answer status queries (after the subscribers exist)."""
         self._handles.append(self.session.liveliness().declare_token(self.keys.alive(self.service)))
         self._handles.append(self.session.declare_queryable(self.keys.status(self.service), self._on_status))
+
+    def answer(self, key: str, handler: Callable[[bytes], dict[str, Any]], exact: bool = False) -> None:
+        """Answer queries on key with handler(payload) as a JSON document, from a thread of this service:
+        never in Zenoh's callback threads, which carry the hot path (a handler may wait for a tick).
+
+        exact (the operator's commands): a query on a wildcard that merely matches key (one the access
+        control let through for another key it intersects, such as upaa/r0/*/status) gets no answer."""
+        queryable = self.session.declare_queryable(key)
+        self._handles.append(queryable)
+
+        def loop() -> None:
+            while not self.stop.is_set():
+                try:
+                    query = queryable.try_recv()
+                except Exception:  # undeclared: the service is closing
+                    return
+                if query is None:
+                    self.stop.wait(0.02)
+                    continue
+                if exact and str(query.key_expr) != key:
+                    query.drop()
+                    continue
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    reply = handler(payload[:MAX_QUERY])
+                except Exception as exc:  # a bad request never ends the service
+                    log.warning("%s: query on %s failed: %s", self.service, key, exc)
+                    reply = {"service": self.service, "accepted": False, "reason": f"failed: {exc}"}
+                query.reply(key, json.dumps(reply).encode(), encoding=JSON)  # on its own key, as status
+                query.drop()
+
+        threading.Thread(target=loop, name=f"{self.service}-{key.rsplit('/', 1)[-1]}", daemon=True).start()
 
     def _on_status(self, query: zenoh.Query) -> None:
         # reply on our own key: on the query's key (upaa/r0/*/status) it would hide who answered

@@ -19,6 +19,7 @@ from tests.integration import procs
 from upaa.common.config import load_config
 from upaa.common.wire import codec
 from upaa.common.wire.messages import Kill, Message, Reset, SpeedJ, Veto
+from upaa.services.controller.core import RUNNING_REFUSAL
 from upaa.services.runs.distributed import System
 from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config as zc
@@ -362,6 +363,31 @@ def running(system: System, timeout_s: float = 20.0) -> None:
     _wait(lambda: supervisor_state(system)[0] == "RUNNING", timeout_s, "the supervisor to be RUNNING")
 
 
+def test_only_the_operator_may_ask_for_a_tare(held):
+    """A denied query gets no reply at all; the operator's reaches the controller, which refuses it
+    while RUNNING (the system holds still, but it is RUNNING)."""
+    running(held)
+    ep, rid = held.endpoint, held.cfg.robot.id
+    assert tools.tare(ep, rid, 3.0, auth=held.credentials("observer")) == []
+    assert tools.tare(ep, rid, 3.0, auth=held.credentials("controller")) == []
+    (reply,) = tools.tare(ep, rid, 10.0, auth=held.credentials("operator"))
+    assert reply["service"] == "controller" and not reply["accepted"]
+    assert reply["reason"] == RUNNING_REFUSAL, reply
+
+
+def test_the_observer_may_list_the_live_parameters_and_only_the_operator_may_set_them(held):
+    ep, rid = held.endpoint, held.cfg.robot.id
+    listed = tools.param_list(ep, rid, auth=held.credentials("observer"))
+    assert {p["service"] for p in listed} == {"controller", "estimator", "supervisor"}, listed
+    before = next(p["value"] for p in listed if p["key"] == "supervisor.tcp_speed_max")
+    for who in ("observer", "controller"):
+        assert tools.param_set(ep, rid, "supervisor.tcp_speed_max", "0.45", auth=held.credentials(who)) == []
+    (done,) = tools.param_set(ep, rid, "supervisor.tcp_speed_max", "0.45", auth=held.credentials("operator"))
+    assert done["accepted"] and done["service"] == "supervisor" and done["tick"] >= 0, done
+    after = tools.param_list(ep, rid, auth=held.credentials("observer"))
+    assert (before, next(p["value"] for p in after if p["key"] == "supervisor.tcp_speed_max")) == (0.5, 0.45)
+
+
 def test_only_the_operator_may_kill_and_reset_and_only_the_supervisor_may_veto(held):
     running(held)
     _kill_and_reset_rules(held)
@@ -440,7 +466,8 @@ def test_upaa_up_secure_generates_private_credentials_on_first_use(tmp_path):
     """A fresh installation (no secrets folder, no UPAA_SECRETS_DIR): they are made, then used."""
     env = {k: v for k, v in os.environ.items() if k != SECRETS_ENV}
     done = subprocess.run([sys.executable, "-m", "upaa", "up", "--secure", "--mode", "lockstep", "--env",
-                           "pointmass", "--set", "task.distance=0.05", "--port", "0"], cwd=tmp_path, env=env,
+                           "pointmass", "--set", "task.distance=0.05", "--port", "0", "--exit-on-veto"],
+                          cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert not json.loads(done.stdout[done.stdout.index("{") :])["vetoed"]

@@ -18,6 +18,7 @@ from upaa.common.wire.messages import (
     Kill,
     Lifecycle,
     Limits,
+    ParamChange,
     PPlus,
     Reset,
     RobotState,
@@ -66,6 +67,8 @@ def telemetry(m: int = 6):
         FIN,
         st.floats(0.0, 1e6),
         st.booleans(),
+        a,
+        st.integers(-1, 2**31),
     )
 
 
@@ -80,6 +83,7 @@ STRATEGIES = {
     Kill: st.builds(Kill, FIN, TEXT, TEXT),
     Reset: st.builds(Reset, FIN, TEXT),
     Truth: st.builds(Truth, SEQ, arr(3)),
+    ParamChange: st.builds(ParamChange, SEQ, TEXT, TEXT, TEXT, POS),
     Status: st.builds(
         Status,
         TEXT,
@@ -129,12 +133,15 @@ def sample(cls):
             0.0,
             1.5,
             False,
+            np.full(6, 0.5),
+            7,
         ),
         Stop: Stop(3, "test"),
         Veto: Veto(3, "power_margin", 12.5),
         Kill: Kill(12.5, "cli", "operator"),
         Reset: Reset(12.5, "cli"),
         Truth: Truth(3, np.zeros(3)),
+        ParamChange: ParamChange(300, "controller", "controller.beta_p", "[0, 160, 0, 0, 0, 0]", 0.5),
         Status: Status("robot", Lifecycle.READY, 10, 0, 0, "", "abc", "zid", {"p50_us": 210.0}),
     }[cls]
 
