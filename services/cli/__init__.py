@@ -7,7 +7,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from upaa.common.config import ConfigError
-from upaa.services.cli import auth, live, recording, runs, studies
+from upaa.services.cli import auth, live, recording, runs, studies, view
 
 Handler = Callable[[argparse.Namespace], int]
 DESCRIPTION = "upaa: unified power and admittance adaptation for a UR10e, as real-time services over Zenoh."
@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_parsers(sub)  # kill, reset, status, topics, echo, hz
     recording.add_parsers(sub)  # record, replay, plot
     studies.add_parsers(sub)  # bench, experiment
+    view.add_parsers(sub)  # view
     auth.add_parsers(sub)  # secrets
     return parser
 

@@ -1,0 +1,160 @@
+"""What the view is fed, down-sampled off the 500 Hz path: a running system's Zenoh samples or a recording."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from upaa.common.wire import codec
+from upaa.common.wire.keys import Keys
+from upaa.common.wire.messages import Message
+from upaa.services.view.mapping import Scene, Seen, log_calls
+
+DATA = ("robot/state", "robot/truth", "controller/telemetry", "supervisor/limits")  # 500 Hz: latest wins
+EVENTS = ("supervisor/veto", "supervisor/kill", "supervisor/reset", "robot/stop")  # rare: every one
+EVENTS_MAX = 1024  # rare messages kept between two flushes; a flood past it drops the oldest
+RATE_HZ = 50.0  # default view rate: every 10th tick of the 500 Hz loop
+
+
+def _kind(key: str) -> str:
+    """ "data", "event" or "" (not shown) for a key upaa/<id>/<service>/<name>."""
+    tail = "/".join(key.split("/")[-2:])
+    return "data" if tail in DATA else "event" if tail in EVENTS else ""
+
+
+class Sampler:
+    """Latest-wins slots for the 500 Hz keys, a bounded queue for the rare ones.
+
+    put() runs in Zenoh's callback: one dict store or deque append, never a wait, so the view cannot
+    hold a publisher back (a lockstep system's publishers block on slow subscribers, docs/architecture.md).
+    take() runs in the view's own thread: the newest sample of each key since the last take, then
+    every rare one.
+    """
+
+    def __init__(self) -> None:
+        self._latest: dict[str, Any] = {}
+        self._events: deque[Any] = deque(maxlen=EVENTS_MAX)
+        self.received = 0
+
+    def put(self, key: str, item: Any) -> None:
+        self.received += 1
+        kind = _kind(key)
+        if kind == "data":
+            self._latest[key] = item
+        elif kind == "event":
+            self._events.append(item)
+
+    def take(self) -> list[Any]:
+        latest, self._latest = self._latest, {}  # a put racing this lands in one of the two: none is lost
+        events = [self._events.popleft() for _ in range(len(self._events))]
+        return [latest[k] for k in sorted(latest, key=_order)] + events
+
+
+def _order(key: str) -> int:
+    return DATA.index("/".join(key.split("/")[-2:]))
+
+
+@dataclass
+class FeedStats:
+    received: int = 0  # samples (or recorded messages) offered
+    shown: int = 0  # messages mapped to log calls
+    undecodable: int = 0
+    calls: int = 0
+
+
+class Feeder:
+    """Decodes what a Sampler hands over, maps it (mapping.log_calls) and applies it to a sink."""
+
+    def __init__(self, sink: Any, scene: Scene, decode: Callable[[Any], Message]) -> None:
+        self.sink, self.scene, self.decode = sink, scene, decode
+        self.seen = Seen()
+        self.stats = FeedStats()
+
+    def feed(self, items: list[Any]) -> None:
+        for item in items:
+            try:
+                msg = self.decode(item)
+            except codec.DecodeError:
+                self.stats.undecodable += 1
+                continue
+            calls, self.seen = log_calls(msg, self.seen, self.scene)
+            self.sink.apply(calls)
+            self.stats.shown += 1
+            self.stats.calls += len(calls)
+
+
+class LiveFeed:
+    """A running system's keys, subscribed through a Zenoh session, fed to the sink at rate_hz by a thread."""
+
+    def __init__(
+        self, session: Any, robot_id: str, sink: Any, scene: Scene, rate_hz: float = RATE_HZ
+    ) -> None:
+        self.session, self.keys, self.period_s = session, Keys(robot_id), 1.0 / rate_hz
+        self.sampler = Sampler()
+        self.feeder = Feeder(sink, scene, lambda payload: codec.decode_any(payload.to_bytes()))
+        self._stop = threading.Event()
+        self._handles: list[Any] = []
+        self._thread = threading.Thread(target=self._run, name="upaa-view", daemon=True)
+
+    def start(self) -> None:
+        put = self.sampler.put
+        for tail in (*DATA, *EVENTS):  # not speedj and p_plus: nothing shown, no copies sent here
+            key = self.keys.key(tail)
+            self._handles.append(
+                self.session.declare_subscriber(key, lambda s: put(str(s.key_expr), s.payload))
+            )
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.feeder.feed(self.sampler.take())
+
+    @property
+    def stats(self) -> FeedStats:
+        self.feeder.stats.received = self.sampler.received
+        return self.feeder.stats
+
+    def close(self) -> FeedStats:
+        for handle in self._handles:
+            with contextlib.suppress(Exception):
+                handle.undeclare()
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        self.feeder.feed(self.sampler.take())
+        return self.stats
+
+
+def feed_recording(path: str | Path, sink: Any, scene: Scene, rate_hz: float = RATE_HZ) -> FeedStats:
+    """A recording (upaa record) fed as a live view would be: each key's newest message per 1/rate_hz of
+    log time, every rare one. rate_hz 0: every message."""
+    from upaa.services.recording.mcap_file import Recording
+
+    sampler, feeder = Sampler(), Feeder(sink, scene, codec.from_dict)
+    period_ns = int(1e9 / rate_hz) if rate_hz > 0 else 0
+    next_ns: int | None = None
+    for m in Recording(path).messages():
+        sampler.put(m.key, m.data)
+        next_ns = m.log_time_ns if next_ns is None else next_ns
+        if m.log_time_ns >= next_ns:
+            feeder.feed(sampler.take())
+            next_ns = m.log_time_ns + period_ns
+    feeder.feed(sampler.take())
+    feeder.stats.received = sampler.received
+    return feeder.stats
+
+
+def wait(stop: threading.Event, duration_s: float | None) -> None:
+    """Until stop is set or duration_s has passed."""
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    while not stop.is_set():
+        left = None if deadline is None else deadline - time.monotonic()
+        if left is not None and left <= 0:
+            return
+        stop.wait(0.5 if left is None else min(left, 0.5))

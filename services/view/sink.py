@@ -1,0 +1,104 @@
+"""The Rerun side of the view: the web viewer on 127.0.0.1, the layout, and the log calls made."""
+
+from __future__ import annotations
+
+import subprocess
+import urllib.parse
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from upaa.services.runs.children import Child, own_group_dies_with_parent, wait_for_line
+from upaa.services.view.mapping import AXES, EVENTS, SCALAR, SERIES, LogCall
+
+APP_ID = "upaa"
+BIND = "127.0.0.1"  # rerun's own serve calls listen on 0.0.0.0: its CLI, with --bind, does not
+SERVER_MEMORY = "512MB"  # what the viewer server keeps for a browser that connects late (oldest dropped)
+INSTALL_HINT = 'upaa view needs the optional Rerun extra: pip install "upaa[view]" (rerun-sdk)'
+
+
+def require_rerun() -> None:
+    """ImportError with the install hint when rerun-sdk is missing."""
+    try:
+        import rerun  # noqa: F401
+    except ImportError as exc:
+        raise ImportError(INSTALL_HINT) from exc
+
+
+def grpc_url(port: int) -> str:
+    return f"rerun+http://{BIND}:{port}/proxy"
+
+
+def viewer_url(web_port: int, grpc_port: int) -> str:
+    """The page a browser opens: the web viewer, connected to the server's data."""
+    return f"http://{BIND}:{web_port}/?url={urllib.parse.quote(grpc_url(grpc_port), safe='')}"
+
+
+def serve(grpc_port: int, web_port: int, workdir: Path) -> Child:
+    """The Rerun CLI as a child in its own process group: a gRPC server and the web viewer, both on
+    127.0.0.1 only. The logging SDK connects to the first, a browser to the second."""
+    import rerun_cli
+
+    exe = Path(rerun_cli.__file__).with_name("rerun")
+    log_path = workdir / "rerun.log"
+    args = ["--serve-web", "--bind", BIND, "--port", str(grpc_port), "--web-viewer-port", str(web_port),
+            "--server-memory-limit", SERVER_MEMORY]  # fmt: skip
+    log = open(log_path, "w")  # noqa: SIM115 - owned by the child for its lifetime
+    proc = subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            preexec_fn=own_group_dies_with_parent)  # fmt: skip
+    child = Child("rerun", proc, log_path)
+    try:
+        wait_for_line(child, "Hosting a web-viewer", 30.0)
+    except Exception:
+        child.stop()
+        raise
+    return child
+
+
+def blueprint() -> Any:
+    """The 3D scene and the event log on the left, one plot per quantity (every axis) on the right."""
+    import rerun.blueprint as rrb
+
+    plots = [rrb.TimeSeriesView(origin=f"/{e}", name=e) for e in ("power", "gamma", "tank", "kp", "w_ff",
+                                                                  "eps", "force")]  # fmt: skip
+    left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="UR10e, box, TCP"),
+                        rrb.TextLogView(origin=f"/{EVENTS}", name="events"), row_shares=[3, 1])  # fmt: skip
+    return rrb.Blueprint(rrb.Horizontal(left, rrb.Grid(*plots), column_shares=[2, 3]), collapse_panels=True)
+
+
+class RerunSink:
+    """Applies LogCalls to one Rerun recording stream, sent to every sink given (gRPC, .rrd file)."""
+
+    def __init__(self, sinks: Iterable[Any], recording_id: str | None = None) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        self.stream.set_sinks(*sinks, default_blueprint=blueprint())
+        for entity in SERIES:
+            name = entity.rsplit("/", 1)[-1]
+            self.stream.log(entity, rr.SeriesLines(names=[f"{name} {a}" for a in AXES]), static=True)
+        for entity in SCALAR:
+            self.stream.log(entity, rr.SeriesLines(names=[entity.rsplit("/", 1)[-1]]), static=True)
+        self.calls = 0
+
+    def apply(self, calls: Iterable[LogCall]) -> None:
+        rr, s = self.rr, self.stream
+        for c in calls:
+            s.set_time("tick", sequence=c.tick)
+            if c.kind == "scalars":
+                s.log(c.entity, rr.Scalars(c.values))
+            elif c.kind == "event":
+                s.log(c.entity, rr.TextLog(c.values[1], level=c.values[0]))
+            elif c.kind == "points":
+                s.log(c.entity, rr.Points3D(c.values, radii=0.02, colors=[255, 200, 0]))
+            elif c.kind == "strip":
+                s.log(c.entity, rr.LineStrips3D([c.values], radii=0.03, colors=[80, 160, 255]))
+            elif c.kind == "box":
+                box = rr.Boxes3D(centers=[c.values[0]], half_sizes=[c.values[1]], colors=[200, 90, 40])
+                s.log(c.entity, box)
+            self.calls += 1
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
