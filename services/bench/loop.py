@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -95,16 +97,38 @@ def top_frames(collapsed: Path, within: str = "", n: int = 15) -> list[tuple[str
     ]
 
 
-def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str, Any]:
+def start_view(endpoint: str, workdir: Path):
+    """`upaa view` as its own process, as a person would run it, serving a web viewer on free ports."""
+    from upaa.services.runs.children import spawn, wait_for_line
+
+    child = spawn("view", ["view", "--router", endpoint, "--web-port", "0", "--grpc-port", "0"], workdir)
+    wait_for_line(child, "upaa view: showing", 300.0)  # rerun's import is slow on busy cores
+    return child
+
+
+def view_stats(child) -> dict[str, Any]:
+    """What the view showed: its summary line, after SIGINT."""
+    child.stop(15.0)
+    lines = [line for line in child.log_path.read_text().splitlines() if line.startswith("{")]
+    return json.loads(lines[-1]) if lines else {}
+
+
+def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None, view: bool = False) -> dict[str, Any]:
     """One realtime distributed run: the robot's latency figures, the controller's, CPU per process.
 
-    With profile_dir, py-spy samples the controller and the robot for 20 s (the run is then perturbed)."""
+    With profile_dir, py-spy samples the controller and the robot for 20 s (the run is then perturbed).
+    With view, `upaa view` watches it from its own process, joined before the services start."""
     from upaa.common.wire.keys import SERVICES
     from upaa.services.runs.distributed import System
 
-    with System(cfg, "realtime", lowlatency) as system:
+    viewers: list[Any] = []
+    workdir = tempfile.TemporaryDirectory(prefix="upaa-bench-view-")
+    on_router = (lambda ep: viewers.append(start_view(ep, Path(workdir.name)))) if view else None
+    with workdir, System(cfg, "realtime", lowlatency, on_router=on_router) as system:
         pids = {n: system.child(n).proc.pid for n in ("router", *SERVICES)}
         pids["recorder (bench process)"] = os.getpid()
+        if viewers:
+            pids["view"] = viewers[0].proc.pid
         first: dict[str, Any] = {}
 
         spies: dict[str, tuple[subprocess.Popen | None, Path]] = {}
@@ -129,12 +153,15 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
                 profiles[name] = top_frames(out, HOT[name]) if out.exists() else []
         robot, controller = system.status("robot", 3.0), system.status("controller", 3.0)
         result = system.result(end)
+        shown = view_stats(viewers[0]) if viewers else {}
     wall = t1 - first.get("t", t_start)
     cpu = {n: 100.0 * (cpu1[n] - first["cpu"][n]) / wall for n in pids} if first else {}
     m = robot.metrics if robot else {}
     s = result.summary
     return {
         "lowlatency": lowlatency,
+        "view": view,
+        "view_shown": shown,
         "robot": m,
         "controller": controller.metrics if controller else {},
         "cpu_percent": cpu,
@@ -150,7 +177,11 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None) -> dict[str
 
 
 def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[dict]:
-    m, c, name = run["robot"], run["controller"], tag(run["lowlatency"])
+    m, c, name = (
+        run["robot"],
+        run["controller"],
+        tag(run["lowlatency"]) + (", view attached" if run["view"] else ""),
+    )
     rt_p99 = floor["round_trip"]["p99_us"]
     hop_p50 = floor["one_hop"]["p50_us"]
     p50, p99, p999 = (m.get(f"e2e_{q}_us", float("nan")) for q in ("p50", "p99", "p99.9"))
@@ -209,14 +240,34 @@ def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[
     return rows
 
 
+VIEW_SETTINGS = {"both": [False, True], "off": [False], "on": [True]}
+
+
+def view_rows(bare: dict[str, Any], viewed: dict[str, Any]) -> list[dict]:
+    """The view against no view, same setting, same invocation. The run with the view meets the same
+    targets (its own rows); these say by how much it moved them."""
+    name, shown = tag(bare["lowlatency"]), viewed["view_shown"]
+    p99, p99_v = (r["robot"].get("e2e_p99_us", float("nan")) for r in (bare, viewed))
+    miss, miss_v = bare["deadline_miss_ratio"], viewed["deadline_miss_ratio"]
+    seen = f"{shown.get('shown', 0)} / {shown.get('received', 0)}"
+    return [
+        row(f"loop e2e p99, with view - without ({name})", p99_v - p99, "reference", unit="us"),
+        row(f"loop deadline miss ratio, with view - without ({name})", miss_v - miss, "reference"),
+        row(f"view: messages shown / received ({name})", seen, "reference"),
+    ]
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     cfg = loop_config(args)
     rows, details = [], []
     for ll in settings(args):
         floor = transport_probe(ll, args.pings)  # the floor, in this same invocation
-        run = loop_run(cfg, ll)
-        rows += loop_rows(run, floor, min(60.0, args.loop_s))
-        details.append({"floor": floor, "run": run, "load_after": load()})
+        runs = [loop_run(cfg, ll, view=v) for v in VIEW_SETTINGS[args.loop_view]]
+        for r in runs:
+            rows += loop_rows(r, floor, min(60.0, args.loop_s))
+        if len(runs) == 2:
+            rows += view_rows(*runs)
+        details.append({"floor": floor, "runs": runs, "load_after": load()})
     out = {"rows": rows, "details": {"runs": details, "env": args.loop_env, "loop_s": args.loop_s}}
     if args.profile:  # a separate, shorter run: sampling perturbs what it measures
         short = argparse.Namespace(**{**vars(args), "loop_s": 25.0})

@@ -43,6 +43,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--pings", type=int, default=5000, help="pings per transport probe (at 500 Hz)")
     p.add_argument("--loop-s", type=float, default=65.0, help="seconds of realtime run per `loop` setting")
     p.add_argument("--loop-env", choices=["pointmass", "mujoco"], default="pointmass")
+    p.add_argument("--loop-view", choices=["both", "off", "on"], default="both",
+                   help="loop: without `upaa view`, with it (needs upaa[view]), or both")  # fmt: skip
     p.add_argument("--host-s", type=float, default=20.0, help="seconds per phase of `host` (idle, busy)")
     p.add_argument("--duration", type=float, default=600.0, help="seconds per phase of `soak` (alone, busy)")
     p.add_argument("--lowlatency", choices=["both", "off", "on"], default="both",

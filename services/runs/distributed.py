@@ -236,12 +236,13 @@ class System:
     """
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
-                 secure: bool = False) -> None:  # fmt: skip
+                 secure: bool = False, on_router: Callable[[str], None] | None = None) -> None:  # fmt: skip
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
             cfg = replace(
                 cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
             )
         self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
+        self.on_router = on_router  # called with the endpoint once the router listens, before the services
         self.children: list[Child] = []
         self.session: zenoh.Session | None = None
         self.collector = RunCollector(cfg)
@@ -283,6 +284,8 @@ class System:
             wait_for_line(router, "router listening", 30.0)
         except ChildError as exc:
             raise UpError(str(exc)) from None
+        if self.on_router is not None:
+            self.on_router(self.endpoint)
         usrpwd = self.credentials("observer").usrpwd() if self.secure else None
         # A peer (not secure): the services send to it directly instead of through the router, which
         # then forwards nothing at 500 Hz. Secure: a client, so the router's access control sees it.

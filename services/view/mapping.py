@@ -60,6 +60,12 @@ class Scene(NamedTuple):
 
     box_half_m: float  # the box's half edge [m] (scenario.box_size_m / 2)
     link_points: Callable[[np.ndarray], np.ndarray] | None = None  # actual_q -> (L, 3) joint origins [m]
+    table: tuple[np.ndarray, np.ndarray] | None = None  # the table's centre and half sizes [m], if known
+
+
+def static_calls(scene: Scene) -> list[LogCall]:
+    """What does not change during a run (tick -1: logged as static)."""
+    return [] if scene.table is None else [LogCall("world/table", -1, "box", scene.table)]
 
 
 def ur10e_link_points() -> Callable[[np.ndarray], np.ndarray]:

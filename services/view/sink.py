@@ -14,6 +14,7 @@ from upaa.services.view.mapping import AXES, EVENTS, SCALAR, SERIES, LogCall
 APP_ID = "upaa"
 BIND = "127.0.0.1"  # rerun's own serve calls listen on 0.0.0.0: its CLI, with --bind, does not
 SERVER_MEMORY = "512MB"  # what the viewer server keeps for a browser that connects late (oldest dropped)
+EYE_M, LOOK_AT_M = (1.2, -2.6, 1.4), (-0.35, -0.45, 0.2)  # the 3D camera: the arm and the box from the side
 INSTALL_HINT = 'upaa view needs the optional Rerun extra: pip install "upaa[view]" (rerun-sdk)'
 
 
@@ -48,7 +49,7 @@ def serve(grpc_port: int, web_port: int, workdir: Path) -> Child:
                             preexec_fn=own_group_dies_with_parent)  # fmt: skip
     child = Child("rerun", proc, log_path)
     try:
-        wait_for_line(child, "Hosting a web-viewer", 30.0)
+        wait_for_line(child, "Listening for gRPC connections", 30.0)
     except Exception:
         child.stop()
         raise
@@ -61,7 +62,8 @@ def blueprint() -> Any:
 
     plots = [rrb.TimeSeriesView(origin=f"/{e}", name=e) for e in ("power", "gamma", "tank", "kp", "w_ff",
                                                                   "eps", "force")]  # fmt: skip
-    left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="UR10e, box, TCP"),
+    eye = rrb.EyeControls3D(position=EYE_M, look_target=LOOK_AT_M, eye_up=(0.0, 0.0, 1.0))
+    left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="UR10e, box, TCP", eye_controls=eye),
                         rrb.TextLogView(origin=f"/{EVENTS}", name="events"), row_shares=[3, 1])  # fmt: skip
     return rrb.Blueprint(rrb.Horizontal(left, rrb.Grid(*plots), column_shares=[2, 3]), collapse_panels=True)
 
@@ -83,21 +85,25 @@ class RerunSink:
         self.calls = 0
 
     def apply(self, calls: Iterable[LogCall]) -> None:
-        rr, s = self.rr, self.stream
+        """Log each call at its tick on the timeline "tick" (tick -1: static)."""
         for c in calls:
-            s.set_time("tick", sequence=c.tick)
-            if c.kind == "scalars":
-                s.log(c.entity, rr.Scalars(c.values))
-            elif c.kind == "event":
-                s.log(c.entity, rr.TextLog(c.values[1], level=c.values[0]))
-            elif c.kind == "points":
-                s.log(c.entity, rr.Points3D(c.values, radii=0.02, colors=[255, 200, 0]))
-            elif c.kind == "strip":
-                s.log(c.entity, rr.LineStrips3D([c.values], radii=0.03, colors=[80, 160, 255]))
-            elif c.kind == "box":
-                box = rr.Boxes3D(centers=[c.values[0]], half_sizes=[c.values[1]], colors=[200, 90, 40])
-                s.log(c.entity, box)
+            if c.tick >= 0:
+                self.stream.set_time("tick", sequence=c.tick)
+            self.stream.log(c.entity, self._archetype(c), static=c.tick < 0)
             self.calls += 1
+
+    def _archetype(self, c: LogCall) -> Any:
+        rr = self.rr
+        if c.kind == "scalars":
+            return rr.Scalars(c.values)
+        if c.kind == "event":
+            return rr.TextLog(c.values[1], level=c.values[0])
+        if c.kind == "points":
+            return rr.Points3D(c.values, radii=0.02, colors=[255, 200, 0])
+        if c.kind == "strip":
+            return rr.LineStrips3D([c.values], radii=0.03, colors=[80, 160, 255])
+        color = [90, 90, 90] if c.tick < 0 else [200, 90, 40]  # the table, the box
+        return rr.Boxes3D(centers=[c.values[0]], half_sizes=[c.values[1]], colors=[color], fill_mode="solid")
 
     def close(self) -> None:
         self.stream.flush()

@@ -11,12 +11,21 @@ from upaa.services.runs.children import Child
 from upaa.services.shell import zenoh_config
 from upaa.services.view import sink as rsink
 from upaa.services.view.feed import RATE_HZ, FeedStats, LiveFeed, feed_recording
-from upaa.services.view.mapping import Scene, ur10e_link_points
+from upaa.services.view.mapping import Scene, static_calls, ur10e_link_points
 
 
 def scene_of(cfg: Config) -> Scene:
-    """The box from the configuration; the arm is drawn whenever a state has the UR10e's six joints."""
-    return Scene(cfg.scenario.box_size_m / 2.0, ur10e_link_points())
+    """The box (and on MuJoCo the table) from the configuration; the arm is drawn whenever a state has
+    the UR10e's six joints."""
+    table = None
+    if cfg.robot.env == "mujoco":
+        import numpy as np
+
+        from upaa.services.robot.sim import scene
+
+        lay, half = scene.layout(cfg), np.array(scene.TABLE_HALF)
+        table = (np.array([lay.box_start[0], 0.0, lay.table_top_z - half[2]]), half)
+    return Scene(cfg.scenario.box_size_m / 2.0, ur10e_link_points(), table)
 
 
 class View:
@@ -50,6 +59,7 @@ class View:
             if self.save:
                 sinks.append(rr.FileSink(str(self.save)))
             self.sink = rsink.RerunSink(sinks)
+            self.sink.apply(static_calls(scene_of(self.cfg)))
         except BaseException:
             self.close()
             raise
