@@ -32,14 +32,17 @@ def cmd_view(args: argparse.Namespace) -> int:
     if not 0 <= args.rate_hz <= 500 or (args.rate_hz == 0 and not args.recording):
         print("upaa view: --rate-hz must be in (0, 500] (0 only for a recording)", file=sys.stderr)
         return 2
+    if args.no_serve and not args.save:
+        print("upaa view: --no-serve needs --save OUT.rrd (else nothing is shown)", file=sys.stderr)
+        return 2
     cfg = config_from(args)
     with View(cfg, not args.no_serve, args.save, args.grpc_port, args.web_port, args.rate_hz) as view:
         if view.url:
             print(f"upaa view: open {view.url}", file=sys.stderr, flush=True)
         if args.recording:
             stats = view.recording(args.recording)
-            print(f"upaa view: {args.recording} shown; Ctrl-C to end", file=sys.stderr, flush=True)
             if view.url:
+                print(f"upaa view: {args.recording} shown; Ctrl-C to end", file=sys.stderr, flush=True)
                 wait(stop, args.duration)
         else:
             stats = _live(view, args, stop)

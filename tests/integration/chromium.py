@@ -86,7 +86,8 @@ class Chromium:
 
     def capture(self, session: str, out: Path) -> Path:
         """A PNG of the tab as it is now."""
-        data = self.call("Page.captureScreenshot", {"format": "png"}, session, timeout_s=120.0)["data"]
+        params = {"format": "png", "optimizeForSpeed": True}
+        data = self.call("Page.captureScreenshot", params, session, timeout_s=300.0)["data"]
         out.write_bytes(base64.b64decode(data))
         return out
 

@@ -29,6 +29,9 @@ DRAW_S = 150.0  # then it connects, receives and draws
 # there. Rerun's welcome page (no data yet) has about 460, its loading page about 320.
 PLOT_COLOURS = 1500
 SIZE = (1280, 800)  # the browser window [px]
+# The page draws every sample it gets; with software WebGL on 2 busy cores, 50 a second keep its main
+# thread so busy that a screenshot waits minutes. 10 a second still show the run moving.
+BROWSER_RATE_HZ = 10.0
 # The application runs: its wasm has been fetched, and the loading text (shown while it compiles) is
 # hidden again. (The page starts with that text hidden: the fetch tells the two apart.)
 APP_STARTED = (
@@ -171,7 +174,7 @@ def test_a_headless_chromium_opens_the_viewer_during_a_run_and_shows_the_plots(t
 
     cfg = load_config(overrides=["task.duration_s=120", "task.back_and_forth=true", "task.distance=0.4"])
     shot = tmp_path / "view.png"
-    with System(cfg, "realtime") as system, View(cfg) as view:
+    with System(cfg, "realtime") as system, View(cfg, rate_hz=BROWSER_RATE_HZ) as view:
         session = zenoh_config.open_session(zenoh_config.build("client", connect=[system.endpoint]))
         browser = chromium.Chromium(*SIZE)
         try:

@@ -179,3 +179,13 @@ def test_the_viewer_is_served_on_loopback_only():
         sink.viewer_url(9090, 9876)
         == "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
     )
+
+
+def test_upaa_view_refuses_options_that_would_show_nothing(capsys):
+    pytest.importorskip("rerun")
+    from upaa.services import cli
+
+    assert cli.main(["view", "--rate-hz", "0"]) == 2  # live needs a rate; a recording may take 0
+    assert "--rate-hz must be in (0, 500]" in capsys.readouterr().err
+    assert cli.main(["view", "--no-serve"]) == 2
+    assert "--no-serve needs --save" in capsys.readouterr().err
