@@ -15,7 +15,10 @@ from typing import Any
 # WebGL without a GPU: ANGLE on SwiftShader, Chromium's CPU renderer (it refuses without the unsafe flag).
 FLAGS = ("--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
          "--ignore-gpu-blocklist", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
-         "--mute-audio", "--remote-debugging-pipe")  # fmt: skip
+         "--mute-audio", "--remote-debugging-pipe",
+         # a tab we drive is never a background tab: no throttled timers, frames or renderer
+         "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+         "--disable-backgrounding-occluded-windows")  # fmt: skip
 
 
 def executable() -> str | None:
@@ -86,6 +89,7 @@ class Chromium:
 
     def capture(self, session: str, out: Path) -> Path:
         """A PNG of the tab as it is now."""
+        self.call("Page.bringToFront", {}, session)
         params = {"format": "png", "optimizeForSpeed": True}
         data = self.call("Page.captureScreenshot", params, session, timeout_s=300.0)["data"]
         out.write_bytes(base64.b64decode(data))

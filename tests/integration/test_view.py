@@ -181,11 +181,12 @@ def test_a_headless_chromium_opens_the_viewer_during_a_run_and_shows_the_plots(t
             view.attach(session, cfg.robot.id)
             tab = browser.open(view.url)
             started = browser.wait_for(tab, APP_STARTED, VIEWER_LOAD_S)
+            print(f"viewer started: {started}", flush=True)
             counts, deadline = [], time.monotonic() + DRAW_S
             while not counts or (counts[-1] <= PLOT_COLOURS and time.monotonic() < deadline):
                 time.sleep(5.0)  # it connects, receives and draws: welcome page first, then the plots
                 counts.append(colours(browser.capture(tab, shot), left=0.4))
-                print(f"viewer screenshot: {counts[-1]} colours in the plots' part")
+                print(f"viewer screenshot: {counts[-1]} colours in the plots' part", flush=True)
             ticks = max(system.collector.telemetry)
             requests = browser.requests()
         finally:
