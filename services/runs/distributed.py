@@ -284,16 +284,17 @@ class System:
 
     def __init__(self, cfg: Config, mode: str = "lockstep", lowlatency: bool = False, port: int = 0,
                  secure: bool = False, router: str | None = None,
-                 service_routers: dict[str, str] | None = None,
-                 robot_service: str = "robot") -> None:  # fmt: skip
-        """robot_service: the command behind the robot role, `robot` (the stand-in) or `robot-ur`."""
+                 service_routers: dict[str, str] | None = None, robot_service: str = "robot",
+                 on_router: Callable[[str], None] | None = None) -> None:  # fmt: skip
+        """robot_service: the command behind the robot role, `robot` (the stand-in) or `robot-ur`.
+        on_router: called with the endpoint once the router listens, before the services start."""
         if cfg.ft.source == "can" and not cfg.ft.can_channel:  # the stand-in's adapter, on a free port
             cfg = replace(
                 cfg, ft=replace(cfg.ft, can_channel=f"socket://127.0.0.1:{zenoh_config.free_port()}")
             )
         self.cfg, self.mode, self.lowlatency, self.port, self.secure = cfg, mode, lowlatency, port, secure
         self.router, self.service_routers = router, dict(service_routers or {})
-        self.robot_service = robot_service
+        self.robot_service, self.on_router = robot_service, on_router
         self.children: list[Child] = []
         self.session: zenoh.Session | None = None
         self.collector = RunCollector(cfg)
@@ -327,6 +328,8 @@ class System:
             self.endpoint = zenoh_config.check_endpoint(self.router)
         else:
             self.start_router(secure, env)
+        if self.on_router is not None:
+            self.on_router(self.endpoint)
         usrpwd = self.credentials("observer").usrpwd() if self.secure else None
         # A peer (not secure): the services send to it directly instead of through the router, which
         # then forwards nothing at 500 Hz. Secure: a client, so the router's access control sees it.
