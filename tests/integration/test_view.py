@@ -162,8 +162,9 @@ def test_the_lifecycle_the_kill_and_the_veto_are_events_at_their_ticks(viewed) -
     chromium.executable() is None, reason="chromium is not installed (apt-get install chromium)"
 )
 def test_a_headless_chromium_opens_the_viewer_during_a_run_and_shows_the_plots(tmp_path) -> None:
-    """A realtime MuJoCo push; a view serving on 127.0.0.1; Chromium (WebGL on SwiftShader) opens the
-    page while the arm pushes and takes a screenshot. UPAA_VIEW_SCREENSHOT=PATH keeps a copy."""
+    """A realtime push on the point mass (the lighter plant: SwiftShader draws on the same two cores);
+    a view serving on 127.0.0.1; Chromium (WebGL on SwiftShader) opens the page while the box is
+    pushed and takes a screenshot. UPAA_VIEW_SCREENSHOT=PATH keeps a copy."""
     from PIL import Image
 
     from upaa.services.view.viewer import View
@@ -172,7 +173,8 @@ def test_a_headless_chromium_opens_the_viewer_during_a_run_and_shows_the_plots(t
         image = np.asarray(Image.open(path).convert("RGB"))
         return len(np.unique(image[:, int(left * image.shape[1]) :].reshape(-1, 3), axis=0))
 
-    cfg = load_config(overrides=["task.duration_s=120", "task.back_and_forth=true", "task.distance=0.4"])
+    cfg = load_config(overrides=['robot.env="pointmass"', "task.duration_s=120", "task.back_and_forth=true",
+                                 "task.distance=0.4"])  # fmt: skip
     shot = tmp_path / "view.png"
     with System(cfg, "realtime") as system, View(cfg, rate_hz=BROWSER_RATE_HZ) as view:
         session = zenoh_config.open_session(zenoh_config.build("client", connect=[system.endpoint]))
