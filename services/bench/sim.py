@@ -1,34 +1,86 @@
-"""`upaa bench sim`: the in-process pushing run's real-time factor."""
+"""`upaa bench sim`: the in-process pushing run's real-time factor and its tick beside the bare physics."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from typing import Any
 
 from upaa.services.bench.stats import row
 
+PHYSICS_TICKS = 2000  # ticks of the bare physics, measured before and after the run
+TICK_RATIO_TARGET = 2.5  # the in-process tick at most this many bare physics ticks
+
+
+def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
+    """CPU time [us] of one tick of the plant alone, no controller.
+
+    MuJoCo: the same model and scene, `mj_step` over the tick's sub-steps (four at 0.5 ms), from the
+    start pose with the box at rest on the table. The point mass: its own step, tracking a constant
+    command (it has no physics below that)."""
+    import numpy as np
+
+    from upaa.services.robot.sim import make_plant
+
+    plant = make_plant(cfg)
+    plant.reset()
+    dt, clock = cfg.robot.dt_s, time.thread_time_ns
+    if cfg.robot.env == "mujoco":
+        import mujoco
+
+        m, d = plant.model, plant.data
+        n = max(1, math.ceil(dt / plant.h - 1e-9))  # as MujocoUr10ePlant.step rounds dt
+        t0 = clock()
+        for _ in range(ticks):
+            mujoco.mj_step(m, d, n)
+        return (clock() - t0) / ticks / 1e3
+    qd = np.zeros(plant.n_joints)
+    qd[cfg.task.axis] = cfg.task.speed
+    t0 = clock()
+    for k in range(ticks):
+        plant.step(qd, dt, k * dt)
+    return (clock() - t0) / ticks / 1e3
+
+
+def measure(cfg) -> dict[str, float]:
+    """The run's real-time factor (wall clock) and its tick beside the physics tick (CPU time of this
+    thread, so that other processes on a shared machine do not count)."""
+    from upaa.services.runs.inprocess import run_inprocess
+
+    before = physics_tick_us(cfg)
+    w0, c0 = time.perf_counter(), time.thread_time_ns()
+    res = run_inprocess(cfg)
+    cpu_ns, wall = time.thread_time_ns() - c0, time.perf_counter() - w0
+    physics = 0.5 * (before + physics_tick_us(cfg))
+    ticks = res.summary["ticks"]
+    tick = cpu_ns / ticks / 1e3
+    return {
+        "sim_time_s": res.summary["sim_time_s"],
+        "wall_s": wall,
+        "rtf": res.summary["sim_time_s"] / wall,
+        "ticks": ticks,
+        "tick_us": tick,
+        "physics_tick_us": physics,
+        "ratio": tick / physics,
+    }
+
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from upaa.common.config import load_config
-    from upaa.services.runs.inprocess import run_inprocess
 
     rows, details = [], {}
     for env in ("pointmass", "mujoco"):
         cfg = load_config(args.config, [f'robot.env="{env}"', *args.sets])
-        t0 = time.perf_counter()
-        res = run_inprocess(cfg)
-        wall = time.perf_counter() - t0
-        rtf = res.summary["sim_time_s"] / wall
-        target = ">= 10 (earlier bench target)" if env == "mujoco" else ""
+        d = details[env] = measure(cfg)
+        rows.append(row(f"in-process pushing real-time factor ({env})", d["rtf"], "", None, "x"))
+        rows.append(row(f"in-process tick, CPU ({env})", d["tick_us"], "", None, "us"))
+        physics = "mj_step x 4 sub-steps" if env == "mujoco" else "the plant's own step"
         rows.append(
-            row(
-                f"in-process pushing real-time factor ({env})",
-                rtf,
-                target,
-                rtf >= 10 if env == "mujoco" else None,
-                "x",
-            )
+            row(f"bare physics tick, CPU ({env}: {physics})", d["physics_tick_us"], "reference", None, "us")
         )
-        details[env] = {"sim_time_s": res.summary["sim_time_s"], "wall_s": wall, "rtf": rtf}
+        target, met = (
+            (f"<= {TICK_RATIO_TARGET}", d["ratio"] <= TICK_RATIO_TARGET) if env == "mujoco" else ("", None)
+        )
+        rows.append(row(f"in-process tick / bare physics tick ({env})", d["ratio"], target, met))
     return {"rows": rows, "details": details}

@@ -60,3 +60,26 @@ def test_bench_soak_runs_both_phases_and_reports_every_figure(tmp_path):
     measures = {r["measure"] for r in result["rows"]}
     assert {"latched vetoes (alone)", "latched vetoes (every core busy)", "CPU total (alone)",
             "RSS growth robot (alone)", "deadline misses while RUNNING (alone)"} <= measures  # fmt: skip
+
+
+def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
+    argv = [
+        sys.executable,
+        "-m",
+        "upaa",
+        "bench",
+        "sim",
+        "--set",
+        "task.distance=0.01",
+        "--out",
+        str(tmp_path),
+    ]
+    done = subprocess.run(argv, cwd=procs.REPO, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    details = json.loads((tmp_path / "sim.json").read_text())["details"]
+    for env in ("mujoco", "pointmass"):
+        d = details[env]
+        assert {"rtf", "tick_us", "physics_tick_us", "ratio"} <= set(d)
+        # the tick contains the physics (and more), so it cannot be shorter
+        assert d["rtf"] > 0.0 and d["physics_tick_us"] > 0.0 and d["tick_us"] > d["physics_tick_us"]
+        assert d["ratio"] == pytest.approx(d["tick_us"] / d["physics_tick_us"])
