@@ -44,13 +44,27 @@ def adapt(
     if law == "none":
         return Adapted(kp, w_ff)
     if law == "eq6":
-        learn = 1.0
+        learn = [1.0] * len(eps)
     elif law == "eq23":
-        learn = gamma_star
+        learn = gamma_star.tolist()
     else:
         raise ValueError(f"adaptation law must be one of {ADAPTATION_LAWS}, got {law!r}")
-    kp_dot = learn * g.beta_p * np.abs(eps) - g.gamma_p  # (6a) / (23a)
-    w_ff_dot = learn * g.beta_f * eps - g.gamma_f * w_ff  # (6b) / (23b)
-    kp_next = np.minimum(np.maximum(kp + dt * kp_dot, g.kp0), g.kp_max)  # np.clip without its wrappers
-    w_ff_next = np.minimum(np.maximum(w_ff + dt * w_ff_dot, -g.w_ff_max_n), g.w_ff_max_n)
-    return Adapted(kp_next, w_ff_next)
+    # per axis in plain floats, in numpy's order of operations (the same bits, without its per-call cost)
+    kp_next, w_ff_next = [], []
+    for a in zip(learn, eps.tolist(), kp.tolist(), w_ff.tolist(), *(v.tolist() for v in g), strict=True):
+        ln, e, k, w, beta_p, gamma_p, beta_f, gamma_f, kp0, kp_max, w_max = a
+        kp_dot = ln * beta_p * abs(e) - gamma_p  # (6a) / (23a)
+        w_ff_dot = ln * beta_f * e - gamma_f * w  # (6b) / (23b)
+        kp_next.append(_minimum(_maximum(k + dt * kp_dot, kp0), kp_max))
+        w_ff_next.append(_minimum(_maximum(w + dt * w_ff_dot, -w_max), w_max))
+    return Adapted(np.array(kp_next), np.array(w_ff_next))
+
+
+def _maximum(a: float, b: float) -> float:
+    """np.maximum on two floats, signed zeros included: a NaN propagates, b when they compare equal."""
+    return a if a > b or a != a else b
+
+
+def _minimum(a: float, b: float) -> float:
+    """np.minimum on two floats, signed zeros included: a NaN propagates, b when they compare equal."""
+    return a if a < b or a != a else b

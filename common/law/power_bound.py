@@ -18,16 +18,16 @@ class PowerBoundGains(NamedTuple):
     law: str
 
 
-def forgetting(p_plus: np.ndarray, p: np.ndarray, g: PowerBoundGains) -> np.ndarray:
-    """The forgetting term [W/s]: gamma_c (literal), or gamma_c * clip((p_plus - p)/p_band, 0, 1).
+def forgetting(p_plus: float, p: float, gamma_c: float, g: PowerBoundGains) -> float:
+    """The forgetting term of one axis [W/s]: gamma_c (literal), or gamma_c * clip((p_plus - p)/p_band, 0, 1).
 
     The headroom variant forgets only the headroom above the requested power, so p_plus can
     settle where the valve opens (gamma = 1); eq. (22) as printed keeps it saturated for good.
     """
     if g.law == "literal":
-        return g.gamma_c
+        return gamma_c
     if g.law == "headroom":
-        return g.gamma_c * np.clip((p_plus - p) / g.p_band_w, 0.0, 1.0)
+        return gamma_c * clip((p_plus - p) / g.p_band_w, 0.0, 1.0)
     raise ValueError(f"p_plus_law must be one of {P_PLUS_LAWS}, got {g.law!r}")
 
 
@@ -37,6 +37,26 @@ def p_plus_step(
     """p_plus_dot = (I - Gamma) beta_c |eps| - forgetting, eq. (22), clamped to [p_min, p_max].
 
     Gamma is the valve's gain only, never alpha: an empty tank must not drive p_plus to p_max.
+    Per axis in plain floats, in numpy's order of operations (the same bits, without its per-call cost).
     """
-    p_plus_dot = (1.0 - gamma) * g.beta_c * np.abs(eps) - forgetting(p_plus, p, g)
-    return np.clip(p_plus + dt * p_plus_dot, g.p_min, g.p_max)
+    out = []
+    for pp, gm, e, pw, beta_c, gamma_c in zip(
+        p_plus.tolist(),
+        gamma.tolist(),
+        eps.tolist(),
+        p.tolist(),
+        g.beta_c.tolist(),
+        g.gamma_c.tolist(),
+        strict=True,
+    ):
+        p_plus_dot = (1.0 - gm) * beta_c * abs(e) - forgetting(pp, pw, gamma_c, g)
+        out.append(clip(pp + dt * p_plus_dot, g.p_min, g.p_max))
+    return np.array(out)
+
+
+def clip(v: float, lo: float, hi: float) -> float:
+    """np.clip on one float, signed zeros included: a NaN propagates, v when it equals a bound."""
+    if v != v:
+        return v
+    v = lo if v < lo else v
+    return hi if v > hi else v

@@ -12,8 +12,8 @@ def requested_power(xdot: np.ndarray, w_bar: np.ndarray) -> np.ndarray:
 
 def valve_gain(p: np.ndarray, p_plus: np.ndarray) -> np.ndarray:
     """gamma_i = p_plus_i / p_i if p_i > p_plus_i else 1, eq. (19); braking (p_i <= 0) stays 1."""
-    over = p > p_plus
-    return np.where(over, p_plus / np.where(over, p, 1.0), 1.0)
+    # per axis in plain floats: the same IEEE division as numpy's, without its per-call cost on 3-vectors
+    return np.array([pp / pi if pi > pp else 1.0 for pi, pp in zip(p.tolist(), p_plus.tolist(), strict=True)])
 
 
 def applied_gain(gamma: np.ndarray, p: np.ndarray, alpha: float, room_j: float, dt: float) -> np.ndarray:
@@ -23,11 +23,11 @@ def applied_gain(gamma: np.ndarray, p: np.ndarray, alpha: float, room_j: float, 
     injecting axes never exceeds it, so the tank never falls below T- inside a tick (docs/paper.md,
     "Tank rules").
     """
-    inject = p > 0.0
-    gamma_star = np.where(inject, alpha * gamma, gamma)
+    p_w = p.tolist()
+    gamma_star = [alpha * g if pi > 0.0 else g for g, pi in zip(gamma.tolist(), p_w, strict=True)]
     # the sum over the injecting axes, in index order as np.sum(where=inject) adds (a 3-vector)
-    draw_j = dt * float(sum(v for v, i in zip((gamma_star * p).tolist(), inject.tolist(), strict=True) if i))
+    draw_j = dt * float(sum(g * pi for g, pi in zip(gamma_star, p_w, strict=True) if pi > 0.0))
     if draw_j > room_j:
         scale = max(room_j, 0.0) / draw_j
-        gamma_star = np.where(inject, gamma_star * scale, gamma_star)
-    return gamma_star
+        gamma_star = [g * scale if pi > 0.0 else g for g, pi in zip(gamma_star, p_w, strict=True)]
+    return np.array(gamma_star)

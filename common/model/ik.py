@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
@@ -18,8 +19,9 @@ try:  # np.linalg.solve's LAPACK gufunc without its Python checks: the same bits
 
     def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         x = _umath_linalg.solve1(a, b, signature="dd->d")
-        # anything but a finite answer takes np.linalg.solve's own path (it raises on a singular matrix)
-        return x if np.isfinite(x).all() else np.linalg.solve(a, b)
+        # anything but a finite answer takes np.linalg.solve's own path (it raises on a singular matrix);
+        # the sum is finite only if every entry is (one that overflows takes that path too: the same bits)
+        return x if math.isfinite(sum(x.tolist())) else np.linalg.solve(a, b)
 except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
     _solve = np.linalg.solve
 
@@ -57,14 +59,31 @@ def solve(
     st = kin.evaluate(q)
     pos_err = np.asarray(p_des, dtype=float) - st.p
     rot_err = pin.log3(np.asarray(R_des, dtype=float) @ st.R.T)
-    twist = np.concatenate((np.asarray(v_des, dtype=float) + pos_gain * pos_err, rot_gain * rot_err))
+    # the twist in plain floats (the same IEEE operations as numpy's, without its per-call cost)
+    (vx, vy, vz), (ex, ey, ez), (rx, ry, rz) = (
+        np.asarray(v_des, dtype=float).tolist(),
+        pos_err.tolist(),
+        rot_err.tolist(),
+    )
+    twist = np.array(
+        (
+            vx + pos_gain * ex,
+            vy + pos_gain * ey,
+            vz + pos_gain * ez,
+            rot_gain * rx,
+            rot_gain * ry,
+            rot_gain * rz,
+        )
+    )
     J = st.J
     A = J @ J.T
     A.flat[::7] += damping * damping  # the diagonal of the 6x6
     qd = J.T @ _solve(A, twist)
-    ratio = float((np.abs(qd) / kin.qd_max).max())
-    scale = 1.0 / ratio if ratio > 1.0 else 1.0
-    return IkResult(qd * scale, pos_err, rot_err, scale)
+    ratio = max([abs(v) / m for v, m in zip(qd.tolist(), kin.qd_max.tolist(), strict=True)])
+    if ratio > 1.0:
+        scale = 1.0 / ratio
+        return IkResult(qd * scale, pos_err, rot_err, scale)
+    return IkResult(qd, pos_err, rot_err, 1.0)  # qd * 1.0 is qd, bit for bit
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:

@@ -82,10 +82,10 @@ class ControllerCore:
 
     def step(self, state: RobotState, limits: Limits, ft_stale: bool = False) -> ControllerOutput:
         """One tick; with ft_stale (the F/T source went silent) it freezes as when not running."""
-        p_meas, r_meas = self.kin.forward(state.actual_q)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
         if not running:
+            p_meas, r_meas = self.kin.forward(state.actual_q)  # running, the IK evaluates the pose itself
             out = self._hold(state, limits, p_meas, r_meas, w_meas)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:

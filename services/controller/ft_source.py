@@ -196,7 +196,9 @@ class HeldWrench:
         if wrench is not None:
             self.wrench = wrench
         stale = self.source.stale(now_s) or self.wrench is None
-        return (state if stale else replace(state, actual_TCP_force=self.wrench)), stale
+        if stale or self.wrench is state.actual_TCP_force:  # the state's own wrench: nothing to replace
+            return state, stale
+        return replace(state, actual_TCP_force=self.wrench), stale
 
 
 def make_ft_source(ft: FtConfig, channel: str | None = None, **bus_kwargs: Any) -> FtSource:

@@ -223,9 +223,9 @@ class SupervisorCore:
         slot = tel.limits_seq % HISTORY
         if self._history_seq[slot] != tel.limits_seq:
             return "unknown_limits_seq"
-        if np.any(applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)):
+        if (applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)).any():
             return "valve"
-        expected_j = self.dt * float(np.sum(applied, where=applied > 0.0))
+        expected_j = self.dt * float(applied.sum(where=applied > 0.0))
         # summed while the telemetry is consecutive, so that a small steady under-report adds up
         self._energy_gap_j = (
             self._energy_gap_j + expected_j - self._drawn_delta_j if self._consecutive else 0.0
@@ -234,9 +234,7 @@ class SupervisorCore:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         # eq. (20) with phi <= 1: it may offer at most dt (eta d + braking power); an excess, summed
         # while consecutive (an honest tick only lowers it), would refill the tank from nothing
-        offered_max_j = self.dt * (
-            self.cfg.controller.eta * tel.d - float(np.sum(applied, where=applied < 0.0))
-        )
+        offered_max_j = self.dt * (self.cfg.controller.eta * tel.d - float(applied.sum(where=applied < 0.0)))
         excess_j = (
             self._offered_excess_j + self._offered_delta_j - offered_max_j if self._consecutive else 0.0
         )
@@ -248,23 +246,30 @@ class SupervisorCore:
     def _filter_power(self, st: RobotState) -> None:
         """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
         force, speed = st.actual_TCP_force[:3], st.actual_TCP_speed[:3]
-        if np.all(np.isfinite(force)) and np.all(np.isfinite(speed)):
+        if finite(force) and finite(speed):
             self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
 
     def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
         """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
         force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
-        if not (np.all(np.isfinite(force)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(pos))):
+        if not (finite(force) and finite(speed) and finite(pos)):
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
-        if self.measured_power_w > float(np.sum(self.p_plus)) + s.power_margin_w:
+        if self.measured_power_w > float(self.p_plus.sum()) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
             return "tcp_speed"
         if float(np.sqrt(force @ force)) > s.contact_force_max_n:
             return "contact_force"
-        if np.any(pos < np.asarray(s.workspace_min)) or np.any(pos > np.asarray(s.workspace_max)):
+        p = pos.tolist()
+        below = any(a < lo for a, lo in zip(p, s.workspace_min, strict=True))
+        if below or any(a > hi for a, hi in zip(p, s.workspace_max, strict=True)):
             return "workspace"
         return ""
+
+
+def finite(v: np.ndarray) -> bool:
+    """Every entry finite (np.isfinite(v).all() without its per-call cost on a 3-vector)."""
+    return all(map(math.isfinite, v.tolist()))
