@@ -27,7 +27,7 @@ def reference_at(task: TaskConfig, origin: np.ndarray, tau: float) -> Reference:
     With back_and_forth the reference runs to distance and back, again and again (a triangle).
     """
     x_d = origin.copy()
-    xdot_d = np.zeros_like(origin)
+    xdot_d = np.zeros(origin.shape)  # origin is float64, as np.zeros_like would keep
     if task.speed <= 0.0 or task.distance <= 0.0:
         return Reference(x_d, xdot_d)
     leg = task.distance / task.speed

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import NamedTuple, Protocol
 
@@ -153,6 +154,6 @@ class ControllerCore:
         return ControllerOutput(self._speedj(state, qd), tel)
 
     def _speedj(self, state: RobotState, qd: np.ndarray) -> SpeedJ:
-        if not np.isfinite(qd).all():
+        if not all(map(math.isfinite, qd.tolist())):
             qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
         return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)

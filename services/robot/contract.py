@@ -67,9 +67,9 @@ class SpeedjContract:
             return "speedj has non-numeric values"
         if qd.shape != (self.n,):
             return f"speedj qd must have {self.n} values, got shape {qd.shape}"
-        if not (np.all(np.isfinite(qd)) and math.isfinite(a) and math.isfinite(t)):
+        if not (np.isfinite(qd).all() and math.isfinite(a) and math.isfinite(t)):
             return "speedj has non-finite values"
-        if np.any(np.abs(qd) > self.qd_max + 1e-9):
+        if (np.abs(qd) > self.qd_max + 1e-9).any():
             return "speedj qd exceeds the joint speed limits"
         if not 0.0 < a <= self.accel_max:
             return f"speedj a must be in (0, {self.accel_max}] rad/s^2, got {a}"

@@ -97,7 +97,7 @@ class RtdeCore:
 
     def unlock_protective_stop(self) -> bool:
         """Refused for unlock_delay_s after the stop, and while still moving, as on a UR."""
-        if not self.protective or self.latch.too_early(self.t) or np.any(self.qd_cmd != 0.0):
+        if not self.protective or self.latch.too_early(self.t) or (self.qd_cmd != 0.0).any():
             return False
         self.latch.latched = False
         self.contract.forget()
@@ -133,14 +133,14 @@ class RtdeCore:
     def _watchdog(self) -> None:
         """A stop at the fixed deceleration when speedj's t ran out or no command came for watchdog_ms."""
         stop, starved = self.contract.due_stop(self.seq)
-        if stop and np.any(self.qd_target != 0.0):
+        if stop and (self.qd_target != 0.0).any():
             self._stop()
             self.counters.watchdog_stops += int(starved)  # an expired t is a normal end, not a watchdog trip
 
     def _ramp(self) -> None:
         """Move qd_cmd towards qd_target with the leading axis at accel (others in proportion)."""
         delta = self.qd_target - self.qd_cmd
-        lead = float(np.max(np.abs(delta))) if self.n else 0.0
+        lead = float(np.abs(delta).max()) if self.n else 0.0
         step = self.accel * self.dt
         self.qd_cmd = self.qd_target.copy() if lead <= step else self.qd_cmd + delta * (step / lead)
 

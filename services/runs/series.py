@@ -35,7 +35,7 @@ class Series:
         c["drawn_j"][k] = tel.drawn_j
         c["stored_j"][k] = tel.stored_j
         c["tank_energy_j"][k] = limits.tank_energy_j
-        c["applied_power_w"][k] = float(np.sum(tel.xdot * tel.gamma_star * tel.w_bar))
+        c["applied_power_w"][k] = float((tel.xdot * tel.gamma_star * tel.w_bar).sum())
         c["vetoed"][k] = limits.veto
         c["p_plus"][k] = limits.p_plus_w
         c["tcp"][k] = state.actual_TCP_pose[:3]

@@ -9,6 +9,7 @@ import numpy as np
 
 from upaa.common.config import Config
 from upaa.common.law import tank
+from upaa.common.law.power_bound import clip  # np.clip on a float, bit for bit
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
 from upaa.services.supervisor.holds import Holds, Verdict
@@ -187,7 +188,9 @@ class SupervisorCore:
         c, s = self.cfg.controller, self.cfg.supervisor
         if inp.p_plus is not None and not inp.estimator_stale:
             self._estimator_silent_s = 0.0
-            self.p_plus = np.clip(inp.p_plus.p_plus_w, c.p_min, c.p_max)
+            self.p_plus = np.array(
+                [clip(v, c.p_min, c.p_max) for v in np.asarray(inp.p_plus.p_plus_w, dtype=float).tolist()]
+            )
             self._p_plus_hold = self.p_plus.copy()
             return
         self._estimator_silent_s += self.dt
