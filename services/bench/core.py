@@ -74,11 +74,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             row(f"controller tick incl. IK p50 ({env})", s["p50_us"], "<= 100", s["p50_us"] <= 100, "us")
         )
         rows.append(row(f"controller tick incl. IK p99 ({env})", s["p99_us"], "", unit="us"))
+        ratio = s["p50_us"] / ref["p50_us"]
         rows.append(
             row(
                 f"controller tick p50 / numpy reference p50 ({env})",
-                s["p50_us"] / ref["p50_us"],
-                "ratio (load-independent)",
+                ratio,
+                "<= 4 (load-independent)",
+                ratio <= 4,
             )
         )
         wire = wire_times(cfg, min(args.ticks, 5000))
