@@ -14,7 +14,7 @@ TICK_RATIO_TARGET = 2.5  # the in-process tick at most this many bare physics ti
 
 
 def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
-    """CPU time [us] of one tick of the plant alone, no controller.
+    """The median time [us] of one tick of the plant alone, no controller.
 
     MuJoCo: the same model and scene, `mj_step` over the tick's sub-steps (four at 0.5 ms), from the
     start pose with the box at rest on the table. The point mass: its own step, tracking a constant
@@ -25,41 +25,48 @@ def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
 
     plant = make_plant(cfg)
     plant.reset()
-    dt, clock = cfg.robot.dt_s, time.thread_time_ns
+    dt, clock = cfg.robot.dt_s, time.perf_counter_ns
+    times = np.empty(ticks, dtype=np.int64)
     if cfg.robot.env == "mujoco":
         import mujoco
 
         m, d = plant.model, plant.data
         n = max(1, math.ceil(dt / plant.h - 1e-9))  # as MujocoUr10ePlant.step rounds dt
-        t0 = clock()
-        for _ in range(ticks):
+        for k in range(ticks):
+            t0 = clock()
             mujoco.mj_step(m, d, n)
-        return (clock() - t0) / ticks / 1e3
-    qd = np.zeros(plant.n_joints)
-    qd[cfg.task.axis] = cfg.task.speed
-    t0 = clock()
-    for k in range(ticks):
-        plant.step(qd, dt, k * dt)
-    return (clock() - t0) / ticks / 1e3
+            times[k] = clock() - t0
+    else:
+        qd = np.zeros(plant.n_joints)
+        qd[cfg.task.axis] = cfg.task.speed
+        for k in range(ticks):
+            t0 = clock()
+            plant.step(qd, dt, k * dt)
+            times[k] = clock() - t0
+    return float(np.median(times)) / 1e3
 
 
 def measure(cfg) -> dict[str, float]:
-    """The run's real-time factor (wall clock) and its tick beside the physics tick (CPU time of this
-    thread, so that other processes on a shared machine do not count)."""
+    """The run's real-time factor and its median tick beside the median physics tick.
+
+    Medians of per-tick times, so that a shared machine's preemptions (which the mean of a run
+    would carry) do not decide the ratio; the real-time factor is the whole run's."""
+    import numpy as np
+
     from upaa.services.runs.inprocess import run_inprocess
 
     before = physics_tick_us(cfg)
-    w0, c0 = time.perf_counter(), time.thread_time_ns()
-    res = run_inprocess(cfg)
-    cpu_ns, wall = time.thread_time_ns() - c0, time.perf_counter() - w0
+    stamps: list[int] = []
+    w0 = time.perf_counter()
+    res = run_inprocess(cfg, on_tick=lambda _k: stamps.append(time.perf_counter_ns()))
+    wall = time.perf_counter() - w0
     physics = 0.5 * (before + physics_tick_us(cfg))
-    ticks = res.summary["ticks"]
-    tick = cpu_ns / ticks / 1e3
+    tick = float(np.median(np.diff(stamps))) / 1e3
     return {
         "sim_time_s": res.summary["sim_time_s"],
         "wall_s": wall,
         "rtf": res.summary["sim_time_s"] / wall,
-        "ticks": ticks,
+        "ticks": res.summary["ticks"],
         "tick_us": tick,
         "physics_tick_us": physics,
         "ratio": tick / physics,
@@ -74,13 +81,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         cfg = load_config(args.config, [f'robot.env="{env}"', *args.sets])
         d = details[env] = measure(cfg)
         rows.append(row(f"in-process pushing real-time factor ({env})", d["rtf"], "", None, "x"))
-        rows.append(row(f"in-process tick, CPU ({env})", d["tick_us"], "", None, "us"))
+        rows.append(row(f"in-process tick p50 ({env})", d["tick_us"], "", None, "us"))
         physics = "mj_step x 4 sub-steps" if env == "mujoco" else "the plant's own step"
         rows.append(
-            row(f"bare physics tick, CPU ({env}: {physics})", d["physics_tick_us"], "reference", None, "us")
+            row(f"bare physics tick p50 ({env}: {physics})", d["physics_tick_us"], "reference", None, "us")
         )
         target, met = (
             (f"<= {TICK_RATIO_TARGET}", d["ratio"] <= TICK_RATIO_TARGET) if env == "mujoco" else ("", None)
         )
-        rows.append(row(f"in-process tick / bare physics tick ({env})", d["ratio"], target, met))
+        rows.append(row(f"in-process tick / bare physics tick, p50s ({env})", d["ratio"], target, met))
     return {"rows": rows, "details": details}
