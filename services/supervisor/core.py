@@ -228,7 +228,8 @@ class SupervisorCore:
             return "unknown_limits_seq"
         if (applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)).any():
             return "valve"
-        expected_j = self.dt * float(applied.sum(where=applied > 0.0))
+        terms = applied.tolist()  # summed in index order, as np.sum(where=...) adds a 3-vector
+        expected_j = self.dt * float(sum(a for a in terms if a > 0.0))
         # summed while the telemetry is consecutive, so that a small steady under-report adds up
         self._energy_gap_j = (
             self._energy_gap_j + expected_j - self._drawn_delta_j if self._consecutive else 0.0
@@ -237,7 +238,7 @@ class SupervisorCore:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         # eq. (20) with phi <= 1: it may offer at most dt (eta d + braking power); an excess, summed
         # while consecutive (an honest tick only lowers it), would refill the tank from nothing
-        offered_max_j = self.dt * (self.cfg.controller.eta * tel.d - float(applied.sum(where=applied < 0.0)))
+        offered_max_j = self.dt * (self.cfg.controller.eta * tel.d - float(sum(a for a in terms if a < 0.0)))
         excess_j = (
             self._offered_excess_j + self._offered_delta_j - offered_max_j if self._consecutive else 0.0
         )
