@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import NamedTuple, Protocol
 
@@ -112,13 +113,13 @@ class ControllerCore:
         changed = self.params.step(state.seq)
         if changed is not None:
             self.configure(changed)
-        p_meas, r_meas = self.kin.forward(state.actual_q)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
         if self.tare_requests != self._tares_taken:
             self._tares_taken = self.tare_requests
             self._begin_tare(state.seq, running, ft_stale)
         if not running:
+            p_meas, r_meas = self.kin.forward(state.actual_q)  # running, the IK evaluates the pose itself
             out = self._hold(state, limits, p_meas, r_meas, w_meas)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
@@ -206,7 +207,7 @@ class ControllerCore:
         return ControllerOutput(self._speedj(state, qd), tel)
 
     def _speedj(self, state: RobotState, qd: np.ndarray) -> SpeedJ:
-        if not np.isfinite(qd).all():
+        if not all(map(math.isfinite, qd.tolist())):
             qd = np.zeros_like(qd)  # fail safe: never forward a non-finite command
         return SpeedJ(seq=state.seq, qd=qd, a=self.cfg.robot.speedj_accel)
 
