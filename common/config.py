@@ -73,7 +73,7 @@ class RobotConfig:
     unlock_delay_s: float = num(0.0, 60.0, 5.0)  # UR refuses unlock for 5 s
     rtde_port: int = num(0, 65535, 0)  # 0 = no RTDE wire server (ur_rtde clients need 30004)
     ur_host: str = ""  # the real UR10e's address, for `upaa run robot-ur`
-    ur_watchdog_hz: float = num(1.0, 500.0, 50.0)  # ur_rtde's setWatchdog(min_frequency)
+    ur_watchdog_hz: float = num(1.0, 500.0, 10.0)  # ur_rtde's setWatchdog(min_frequency); its default
 
 
 @dataclass(frozen=True)

@@ -176,7 +176,7 @@ def test_watchdog_is_set_by_reset_and_kicked_on_every_tick_without_a_command() -
     adapter = UrAdapter(control, receive, Config())
     assert control.named("setWatchdog") == []  # not at connect: the shell's loop may start seconds later
     adapter.reset()
-    assert control.named("setWatchdog") == [("setWatchdog", 50.0)]  # 1 / robot.watchdog_ms (20 ms)
+    assert control.named("setWatchdog") == [("setWatchdog", 10.0)]  # robot.ur_watchdog_hz: ur_rtde's 10 Hz
     run(adapter, receive, 7)
     assert len(control.named("kickWatchdog")) == 7
     run(adapter, receive, 3, cmd())  # speedJ writes the register the watchdog watches: it is the kick
@@ -283,7 +283,7 @@ def test_a_reset_unlocks_the_ur_through_its_dashboard_then_restarts_the_script(u
     assert not adapter.unlock_protective_stop() and control.named("reuploadScript") == [("reuploadScript",)]
     receive.runtime = T.RUNTIME_PLAYING
     run(adapter, receive, 1)
-    assert adapter.unlock_protective_stop() and control.named("setWatchdog") == [("setWatchdog", 50.0)]
+    assert adapter.unlock_protective_stop() and control.named("setWatchdog") == [("setWatchdog", 10.0)]
     run(adapter, receive, 1, cmd())
     assert len(control.named("speedJ")) == 1
 
