@@ -33,13 +33,16 @@ class Sampler:
 
     put() runs in Zenoh's callback: one dict store or deque append, never a wait, so the view cannot
     hold a publisher back (a lockstep system's publishers block on slow subscribers, docs/architecture.md).
-    take() runs in the view's own thread: the newest sample of each key since the last take, then
-    every rare one.
+    take() runs in the view's own thread: the first sample of each new lifecycle (a one-tick ARMED
+    falls between two takes), then the newest sample of each key since the last take, then every rare
+    one. lifecycle_of(key, item): the lifecycle a limits sample carries, None for other keys.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, lifecycle_of: Callable[[str, Any], int | None] = lambda key, item: None) -> None:
         self._latest: dict[str, Any] = {}
         self._events: deque[Any] = deque(maxlen=EVENTS_MAX)
+        self._changes: deque[Any] = deque(maxlen=EVENTS_MAX)
+        self._lifecycle_of, self._lifecycle = lifecycle_of, None
         self.received = 0
 
     def put(self, key: str, item: Any) -> None:
@@ -47,13 +50,18 @@ class Sampler:
         kind = _kind(key)
         if kind == "data":
             self._latest[key] = item
+            life = self._lifecycle_of(key, item)
+            if life is not None and life != self._lifecycle:
+                self._lifecycle = life
+                self._changes.append(item)
         elif kind == "event":
             self._events.append(item)
 
     def take(self) -> list[Any]:
         latest, self._latest = self._latest, {}  # a put racing this lands in one of the two: none is lost
+        changes = [self._changes.popleft() for _ in range(len(self._changes))]
         events = [self._events.popleft() for _ in range(len(self._events))]
-        return [latest[k] for k in sorted(latest, key=_order)] + events
+        return changes + [latest[k] for k in sorted(latest, key=_order)] + events
 
 
 def _order(key: str) -> int:
@@ -89,6 +97,15 @@ class Feeder:
             self.stats.calls += len(calls)
 
 
+def _limits_lifecycle(key: str, payload: Any) -> int | None:
+    """The lifecycle of a supervisor/limits sample (decoded in Zenoh's callback: the view's process only)."""
+    if not key.endswith("/supervisor/limits"):
+        return None
+    with contextlib.suppress(codec.DecodeError):
+        return codec.decode_any(payload.to_bytes()).lifecycle
+    return None
+
+
 class LiveFeed:
     """A running system's keys, subscribed through a Zenoh session, fed to the sink at rate_hz by a thread."""
 
@@ -96,7 +113,7 @@ class LiveFeed:
         self, session: Any, robot_id: str, sink: Any, scene: Scene, rate_hz: float = RATE_HZ
     ) -> None:
         self.session, self.keys, self.period_s = session, Keys(robot_id), 1.0 / rate_hz
-        self.sampler = Sampler()
+        self.sampler = Sampler(_limits_lifecycle)
         self.feeder = Feeder(sink, scene, lambda payload: codec.decode_any(payload.to_bytes()))
         self._stop = threading.Event()
         self._handles: list[Any] = []
@@ -136,7 +153,10 @@ def feed_recording(path: str | Path, sink: Any, scene: Scene, rate_hz: float = R
     log time, every rare one. rate_hz 0: every message."""
     from upaa.services.recording.mcap_file import Recording
 
-    sampler, feeder = Sampler(), Feeder(sink, scene, codec.from_dict)
+    def lifecycle_of(key: str, data: dict[str, Any]) -> int | None:
+        return data.get("lifecycle") if key.endswith("/supervisor/limits") else None
+
+    sampler, feeder = Sampler(lifecycle_of), Feeder(sink, scene, codec.from_dict)
     period_ns = int(1e9 / rate_hz) if rate_hz > 0 else 0
     next_ns: int | None = None
     for m in Recording(path).messages():

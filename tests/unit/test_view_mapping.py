@@ -128,6 +128,16 @@ def test_the_sampler_keeps_the_newest_500_hz_sample_and_every_rare_one():
     assert s.take() == list(range(5, feed.EVENTS_MAX + 5))  # a flood keeps the newest
 
 
+def test_the_sampler_keeps_the_first_sample_of_each_new_lifecycle_between_two_takes():
+    s = feed.Sampler(lambda key, item: item[1] if key == K.limits else None)
+    for k, life in enumerate(["INIT", "ARMED", "RUNNING", "RUNNING", "RUNNING"]):
+        s.put(K.limits, (k, life))  # a one-tick ARMED between two takes
+    assert s.take() == [(0, "INIT"), (1, "ARMED"), (2, "RUNNING"), (4, "RUNNING")]  # changes, then the newest
+    s.put(K.limits, (5, "RUNNING"))
+    assert s.take() == [(5, "RUNNING")]  # control: no change, the newest only
+    assert feed.Sampler().take() == []
+
+
 class ListSink:
     def __init__(self) -> None:
         self.calls: list = []
