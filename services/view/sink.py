@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import urllib.parse
 from collections.abc import Iterable
@@ -35,18 +36,37 @@ def viewer_url(web_port: int, grpc_port: int) -> str:
     return f"http://{BIND}:{web_port}/?url={urllib.parse.quote(grpc_url(grpc_port), safe='')}"
 
 
-def serve(grpc_port: int, web_port: int, workdir: Path) -> Child:
-    """The Rerun CLI as a child in its own process group: a gRPC server and the web viewer, both on
-    127.0.0.1 only. The logging SDK connects to the first, a browser to the second."""
+def _cli() -> Path:
     import rerun_cli
 
-    exe = Path(rerun_cli.__file__).with_name("rerun")
+    return Path(rerun_cli.__file__).with_name("rerun")
+
+
+def analytics_off(workdir: Path) -> dict[str, str]:
+    """The environment for the Rerun CLI with its usage analytics off. They are on by default: serving
+    the web viewer posts an event to the vendor's server. Rerun reads the setting from
+    $XDG_CONFIG_HOME/rerun (its data from $XDG_DATA_HOME), so both point into workdir, where Rerun's own
+    `analytics disable` writes it; the user's own Rerun configuration is left as it is. (The logging SDK
+    keeps no analytics of its own: it wrote nothing there, measured.)"""
+    env = {**os.environ, "XDG_CONFIG_HOME": str(workdir / "config"), "XDG_DATA_HOME": str(workdir / "data")}
+    done = subprocess.run([str(_cli()), "analytics", "disable"], capture_output=True, text=True, env=env,
+                          timeout=60)  # fmt: skip
+    if done.returncode != 0 or "Analytics disabled" not in done.stdout + done.stderr:
+        raise RuntimeError(f"rerun analytics disable failed: {(done.stdout + done.stderr)[-500:]}")
+    return env
+
+
+def serve(grpc_port: int, web_port: int, workdir: Path) -> Child:
+    """The Rerun CLI as a child in its own process group: a gRPC server and the web viewer, both on
+    127.0.0.1 only, its analytics off. The logging SDK connects to the first, a browser to the second."""
+    exe = _cli()
     log_path = workdir / "rerun.log"
     args = ["--serve-web", "--bind", BIND, "--port", str(grpc_port), "--web-viewer-port", str(web_port),
             "--server-memory-limit", SERVER_MEMORY]  # fmt: skip
     log = open(log_path, "w")  # noqa: SIM115 - owned by the child for its lifetime
+    env = analytics_off(workdir)
     proc = subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            preexec_fn=own_group_dies_with_parent)  # fmt: skip
+                            env=env, preexec_fn=own_group_dies_with_parent)  # fmt: skip
     child = Child("rerun", proc, log_path)
     try:
         wait_for_line(child, "Listening for gRPC connections", 30.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -24,6 +26,7 @@ from upaa.common.wire.messages import (
     Truth,
     Veto,
 )
+from upaa.services.shell.zenoh_config import free_port
 from upaa.services.view import feed, mapping
 from upaa.services.view.mapping import Scene, Seen, log_calls
 
@@ -199,3 +202,26 @@ def test_upaa_view_refuses_options_that_would_show_nothing(capsys):
     assert "--rate-hz must be in (0, 500]" in capsys.readouterr().err
     assert cli.main(["view", "--no-serve"]) == 2
     assert "--no-serve needs --save" in capsys.readouterr().err
+
+
+def test_the_rerun_cli_runs_with_its_usage_analytics_off(tmp_path):
+    """Rerun's analytics are on by default (the control: a fresh configuration is not opted out); serve()
+    starts its CLI opted out, from a configuration of its own, the user's untouched."""
+    pytest.importorskip("rerun_cli")
+    from upaa.services.view import sink
+
+    def config(env: dict[str, str]) -> str:
+        return subprocess.run([str(sink._cli()), "analytics", "config"], capture_output=True, text=True,
+                              env=env, timeout=60).stdout  # fmt: skip
+
+    fresh = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path / "fresh"), "XDG_DATA_HOME": str(tmp_path / "d")}
+    assert '"analytics_enabled": false' not in config(fresh)
+    child = sink.serve(free_port(), free_port(), tmp_path)
+    try:
+        environ = dict(
+            v.split("=", 1) for v in Path(f"/proc/{child.proc.pid}/environ").read_text().split("\0") if v
+        )
+        assert environ["XDG_CONFIG_HOME"] == str(tmp_path / "config")
+        assert json.loads(config(environ))["analytics_enabled"] is False
+    finally:
+        child.stop()
