@@ -27,7 +27,8 @@ def applied_gain(gamma: np.ndarray, p: np.ndarray, alpha: float, room_j: float, 
     gamma_star = [alpha * g if pi > 0.0 else g for g, pi in zip(gamma.tolist(), p_w, strict=True)]
     # the sum over the injecting axes, in index order as np.sum(where=inject) adds (a 3-vector)
     draw_j = dt * float(sum(g * pi for g, pi in zip(gamma_star, p_w, strict=True) if pi > 0.0))
+    room_j = max(room_j, 0.0)  # a tank below T- gives nothing, and braking axes stay as they are
     if draw_j > room_j:
-        scale = max(room_j, 0.0) / draw_j
+        scale = room_j / draw_j
         gamma_star = [g * scale if pi > 0.0 else g for g, pi in zip(gamma_star, p_w, strict=True)]
     return np.array(gamma_star)

@@ -63,6 +63,10 @@ def test_applied_gain_alpha_only_on_injecting_axes_and_tank_cap():
     np.testing.assert_allclose(capped, [0.125, 0.25, 1.0])
     empty = valve.applied_gain(gamma, p, alpha=1.0, room_j=0.0, dt=0.002)
     np.testing.assert_allclose(empty, [0.0, 0.0, 1.0])
+    below = valve.applied_gain(gamma, p, alpha=1.0, room_j=-0.5, dt=0.002)  # a tank below T-
+    np.testing.assert_allclose(below, [0.0, 0.0, 1.0])
+    braking = np.array([-1.0, -0.2, -3.0])  # nothing drawn: below T- too, every axis keeps its gain
+    np.testing.assert_array_equal(valve.applied_gain(gamma, braking, 0.5, -0.5, 0.002), gamma)
 
 
 def test_tank_flows_eq17_and_phi_gates_every_inflow():
