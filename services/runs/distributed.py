@@ -137,9 +137,10 @@ class RunCollector:
             tau, lseq = obj.get("tau_s"), obj.get("limits_seq")
             if type(tau) is not float or type(lseq) is not int:
                 return
-            if seq not in self._ticks:
-                self._order.append(seq)
+            first = seq not in self._ticks
             self._ticks[seq] = (tau, lseq)
+            if first:  # after its entry: end_tick may read any seq of the order at once
+                self._order.append(seq)
             self.telemetry.put(seq, raw)
 
         def limits(seq: int, raw: bytes, obj: dict[str, Any]) -> None:

@@ -102,8 +102,9 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
                     t_end = system.collector.state[end].timestamp  # the simulated UR's clock
                     status = robot_status(system)
                 child.stop()
-                why.append("a watchdog stop" if watchdog_stops(child) else f"{ur['holds']} HOLD(s)")
-                if (watchdog_stops(child) or ur["holds"]) and attempt < RETRIES:
+                holds = max(ur["holds"], status["holds"] if status else 0)  # the supervisor's, robot-ur's
+                why.append("a watchdog stop" if watchdog_stops(child) else f"{holds:.0f} HOLD(s)")
+                if (watchdog_stops(child) or holds) and attempt < RETRIES:
                     continue
                 assert not watchdog_stops(child), child.output()[-3000:]
                 assert status is not None, child.output()[-3000:]
