@@ -59,12 +59,11 @@ def analytics_off(workdir: Path) -> dict[str, str]:
 def serve(grpc_port: int, web_port: int, workdir: Path) -> Child:
     """The Rerun CLI as a child in its own process group: a gRPC server and the web viewer, both on
     127.0.0.1 only, its analytics off. The logging SDK connects to the first, a browser to the second."""
-    exe = _cli()
+    exe, env = _cli(), analytics_off(workdir)  # before the log opens: a failure leaves no open file
     log_path = workdir / "rerun.log"
     args = ["--serve-web", "--bind", BIND, "--port", str(grpc_port), "--web-viewer-port", str(web_port),
             "--server-memory-limit", SERVER_MEMORY]  # fmt: skip
     log = open(log_path, "w")  # noqa: SIM115 - owned by the child for its lifetime
-    env = analytics_off(workdir)
     proc = subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                             env=env, preexec_fn=own_group_dies_with_parent)  # fmt: skip
     child = Child("rerun", proc, log_path)
