@@ -19,6 +19,7 @@ from upaa.services.view.mapping import Scene, Seen, log_calls
 DATA = ("robot/state", "robot/truth", "controller/telemetry", "supervisor/limits")  # 500 Hz: latest wins
 EVENTS = ("supervisor/veto", "supervisor/kill", "supervisor/reset", "robot/stop")  # rare: every one
 EVENTS_MAX = 1024  # rare messages kept between two flushes; a flood past it drops the oldest
+LIMITS_KEPT = 2048  # limits samples kept between two pulls: 4 s at 500 Hz, for a view thread held up
 RATE_HZ = 50.0  # default view rate: every 10th tick of the 500 Hz loop
 
 
@@ -31,11 +32,11 @@ def _kind(key: str) -> str:
 class Sampler:
     """Latest-wins slots for the 500 Hz keys, a bounded queue for the rare ones.
 
-    put() runs in Zenoh's callback: one dict store or deque append, never a wait, so the view cannot
-    hold a publisher back (a lockstep system's publishers block on slow subscribers, docs/architecture.md).
-    take() runs in the view's own thread: the first sample of each new lifecycle (a one-tick ARMED
-    falls between two takes), then the newest sample of each key since the last take, then every rare
-    one. lifecycle_of(key, item): the lifecycle a limits sample carries, None for other keys.
+    put() and take() run in one thread: a live view's (what Zenoh's rings held since the last pull, so
+    the view never holds a publisher back: a lockstep system's publishers block on slow subscribers,
+    docs/architecture.md) or a recording's reader. take() gives the first sample of each new lifecycle
+    (a one-tick ARMED falls between two takes), then the newest sample of each key since the last take,
+    then every rare one. lifecycle_of(key, item): the lifecycle a limits sample carries, None for other keys.
     """
 
     def __init__(self, lifecycle_of: Callable[[str, Any], int | None] = lambda key, item: None) -> None:
@@ -58,7 +59,7 @@ class Sampler:
             self._events.append(item)
 
     def take(self) -> list[Any]:
-        latest, self._latest = self._latest, {}  # a put racing this lands in one of the two: none is lost
+        latest, self._latest = self._latest, {}
         changes = [self._changes.popleft() for _ in range(len(self._changes))]
         events = [self._events.popleft() for _ in range(len(self._events))]
         return changes + [latest[k] for k in sorted(latest, key=_order)] + events
@@ -98,7 +99,7 @@ class Feeder:
 
 
 def _limits_lifecycle(key: str, payload: Any) -> int | None:
-    """The lifecycle of a supervisor/limits sample (decoded in Zenoh's callback: the view's process only)."""
+    """The lifecycle of a supervisor/limits sample (decoded in the view's own thread)."""
     if not key.endswith("/supervisor/limits"):
         return None
     with contextlib.suppress(codec.DecodeError):
@@ -106,8 +107,19 @@ def _limits_lifecycle(key: str, payload: Any) -> int | None:
     return None
 
 
+def _ring(tail: str) -> int:
+    """How many samples Zenoh keeps for the view between two pulls: the newest only for the 500 Hz data,
+    every one for the limits (each may start a lifecycle) and the rare events, a flood dropping the oldest."""
+    return LIMITS_KEPT if tail == "supervisor/limits" else EVENTS_MAX if tail in EVENTS else 1
+
+
 class LiveFeed:
-    """A running system's keys, subscribed through a Zenoh session, fed to the sink at rate_hz by a thread."""
+    """A running system's keys, subscribed through a Zenoh session, fed to the sink at rate_hz by a thread.
+
+    Each key has its own ring channel inside Zenoh, drained by the view's thread: no Python runs per
+    sample in Zenoh's threads, and a rare event never waits behind a backlog of 500 Hz samples (with
+    Python callbacks on a busy machine, the last seconds of a run, its kill and veto among them, were
+    still queued when the view closed)."""
 
     def __init__(
         self, session: Any, robot_id: str, sink: Any, scene: Scene, rate_hz: float = RATE_HZ
@@ -116,21 +128,29 @@ class LiveFeed:
         self.sampler = Sampler(_limits_lifecycle)
         self.feeder = Feeder(sink, scene, lambda payload: codec.decode_any(payload.to_bytes()))
         self._stop = threading.Event()
-        self._handles: list[Any] = []
+        self._subs: list[tuple[str, Any]] = []
         self._thread = threading.Thread(target=self._run, name="upaa-view", daemon=True)
 
     def start(self) -> None:
-        put = self.sampler.put
+        import zenoh
+
         for tail in (*DATA, *EVENTS):  # not speedj and p_plus: nothing shown, no copies sent here
             key = self.keys.key(tail)
-            self._handles.append(
-                self.session.declare_subscriber(key, lambda s: put(str(s.key_expr), s.payload))
+            self._subs.append(
+                (key, self.session.declare_subscriber(key, zenoh.handlers.RingChannel(_ring(tail))))
             )
         self._thread.start()
 
+    def _pull(self) -> None:
+        """Everything the rings hold, into the sampler, then to the sink."""
+        for key, sub in self._subs:
+            while (sample := sub.try_recv()) is not None:
+                self.sampler.put(key, sample.payload)
+        self.feeder.feed(self.sampler.take())
+
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            self.feeder.feed(self.sampler.take())
+            self._pull()
 
     @property
     def stats(self) -> FeedStats:
@@ -138,13 +158,14 @@ class LiveFeed:
         return self.feeder.stats
 
     def close(self) -> FeedStats:
-        for handle in self._handles:
-            with contextlib.suppress(Exception):
-                handle.undeclare()
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-        self.feeder.feed(self.sampler.take())
+        with contextlib.suppress(Exception):  # a session already closed has nothing more to give
+            self._pull()
+        for _, sub in self._subs:
+            with contextlib.suppress(Exception):
+                sub.undeclare()
         return self.stats
 
 
