@@ -24,6 +24,7 @@ from upaa.services.shell.realtime import Deadline, GcPacer, LatencyLog
 from upaa.services.shell.security import Credentials
 
 log = logging.getLogger("upaa.robot")
+PUBLISHED_KEEP = 64  # publication times kept: a speedj later than this many ticks is not timed
 
 
 class RobotShell:
@@ -98,7 +99,7 @@ class RobotShell:
             self.put_truth(Truth(state.seq, self.robot.truth()))
         if self.rtde_server is not None:
             self.rtde_server.publish(state)
-        self.published_t.pop(state.seq - 64, None)
+        self.published_t.pop(state.seq - PUBLISHED_KEEP, None)
 
     def counter_metrics(self) -> dict[str, float]:
         """The core's counters and the RTDE server's, for the status reply (a few cheap numbers)."""
@@ -144,10 +145,16 @@ class RobotShell:
             self.core.unlock_protective_stop()  # refused for 5 s after the stop, as on a UR
         return fresh and limits.lifecycle == Lifecycle.RUNNING and not veto, veto
 
-    def record_latency(self, seq: int) -> None:
+    def latency_s(self, seq: int) -> float | None:
+        """state(seq) published -> speedj(seq) received [s], None if either is unknown."""
         arrival, t_pub = self.speedj.get(seq), self.published_t.get(seq)
-        if arrival is not None and t_pub is not None:
-            self.latency.add(arrival.t - t_pub)
+        return None if arrival is None or t_pub is None else arrival.t - t_pub
+
+    def record_latency(self, k: int) -> None:
+        """Time every speedj received since the last call, up to the newest state k: a late one too."""
+        newest = self.speedj.newest()
+        if newest is not None:  # a sender's seq beyond k answers no state: not timed, nor a bound
+            self.latency.record_upto(min(newest.msg.seq, k), self.latency_s, PUBLISHED_KEEP)
 
     def run_lockstep(self) -> None:
         """Advance to k+1 only holding speedj(k) and limits(k); speedj(k-1) acts over [t(k), t(k+1))."""

@@ -8,6 +8,7 @@ import gc
 import logging
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -104,9 +105,20 @@ class LatencyLog:
         self.misses = 0
         self.running_misses = 0
         self.running_ticks = 0
+        self.recorded_seq = -1  # the newest command whose latency has been taken
 
-    def add(self, seconds: float) -> None:
-        self.samples.add(seconds)
+    def record_upto(self, newest: int, latency_s: Callable[[int], float | None], keep: int) -> None:
+        """Take the latency of each command after recorded_seq up to newest (the last `keep` at most).
+
+        A command that came after its deadline counts when it comes: timed only at the next tick,
+        the late ones would never count, and the percentiles would stop at one period.
+        latency_s(seq): that command's latency [s], or None if it never came.
+        """
+        for seq in range(max(self.recorded_seq + 1, newest - keep + 1), newest + 1):
+            seconds = latency_s(seq)
+            if seconds is not None:
+                self.samples.add(seconds)
+        self.recorded_seq = max(self.recorded_seq, newest)
 
     def miss(self, running: bool = True) -> None:
         self.misses += 1

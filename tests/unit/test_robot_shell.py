@@ -206,3 +206,35 @@ def test_run_robot_ur_unreachable_fails_fast_with_one_line() -> None:
     assert p.returncode == 1, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("upaa run robot-ur: ") and "127.0.0.1" in lines[0]
+
+
+def test_a_late_speedj_is_timed_when_it_comes_and_a_lost_one_never() -> None:
+    """The e2e latency covers every command received, the late ones too: timed only at the next tick, a
+    speedj later than one period would never count, and the percentiles would stop at 2 ms."""
+    cfg = load_config(overrides=['robot.env="pointmass"'])
+    node = FakeNode(cfg)
+    shell = RobotShell(node, make_robot(cfg))
+    try:
+        t0 = 100.0
+        shell.published_t.update({k: t0 + 0.002 * k for k in range(5)})  # state(k) every 2 ms
+        arrive = {0: 0.0008, 2: 0.0051, 3: 0.0009}  # speedj(2) 5.1 ms late; speedj(1) and (4) never come
+
+        def receive(k: int) -> None:
+            shell.speedj.put(k, Arrival(SpeedJ(k, np.zeros(3), 20.0, 0.0), t0 + 0.002 * k + arrive[k], "c"))
+
+        receive(0)
+        shell.record_latency(1)  # at tick 2: speedj(0) is in; speedj(1) is not (a miss)
+        shell.record_latency(2)  # at tick 3: speedj(2) not yet either
+        receive(2)
+        receive(3)
+        shell.record_latency(4)  # at tick 5: the late speedj(2) counts now, with speedj(3)
+        shell.record_latency(4)  # nothing new: nothing counted twice
+        got = sorted(shell.latency.samples.values())
+        assert got == pytest.approx([0.0008, 0.0009, 0.0051], abs=1e-9)
+        assert shell.latency.metrics()["e2e_max_us"] == pytest.approx(5100.0, abs=1e-3)
+        # a foreign sender's seq past the newest state does not move the mark past that state
+        shell.speedj.put(99, Arrival(SpeedJ(99, np.zeros(3), 20.0, 0.0), t0 + 1.0, "other"))
+        shell.record_latency(4)
+        assert shell.latency.recorded_seq == 4
+    finally:
+        node.close()
