@@ -128,29 +128,37 @@ class LiveFeed:
         self.sampler = Sampler(_limits_lifecycle)
         self.feeder = Feeder(sink, scene, lambda payload: codec.decode_any(payload.to_bytes()))
         self._stop = threading.Event()
-        self._subs: list[tuple[str, Any]] = []
+        self._subs: list[tuple[str, int, Any]] = []  # key, ring capacity, subscriber
         self._thread = threading.Thread(target=self._run, name="upaa-view", daemon=True)
 
     def start(self) -> None:
+        self.declare()
+        self._thread.start()
+
+    def declare(self) -> None:
+        """One ring-channel subscriber per shown key (start() does this, then runs the thread)."""
         import zenoh
 
         for tail in (*DATA, *EVENTS):  # not speedj and p_plus: nothing shown, no copies sent here
             key = self.keys.key(tail)
+            kept = _ring(tail)
             self._subs.append(
-                (key, self.session.declare_subscriber(key, zenoh.handlers.RingChannel(_ring(tail))))
+                (key, kept, self.session.declare_subscriber(key, zenoh.handlers.RingChannel(kept)))
             )
-        self._thread.start()
 
-    def _pull(self) -> None:
+    def pull(self) -> None:
         """Everything the rings hold, into the sampler, then to the sink."""
-        for key, sub in self._subs:
-            while (sample := sub.try_recv()) is not None:
+        for key, kept, sub in self._subs:
+            for _ in range(kept):  # what the ring held, never more: a 500 Hz key refills while it is read
+                sample = sub.try_recv()
+                if sample is None:
+                    break
                 self.sampler.put(key, sample.payload)
         self.feeder.feed(self.sampler.take())
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            self._pull()
+            self.pull()
 
     @property
     def stats(self) -> FeedStats:
@@ -162,8 +170,8 @@ class LiveFeed:
         if self._thread.is_alive():
             self._thread.join()
         with contextlib.suppress(Exception):  # a session already closed has nothing more to give
-            self._pull()
-        for _, sub in self._subs:
+            self.pull()
+        for _, _, sub in self._subs:
             with contextlib.suppress(Exception):
                 sub.undeclare()
         return self.stats

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -147,6 +148,55 @@ class ListSink:
 
     def apply(self, calls) -> None:
         self.calls += calls
+
+
+class EndlessRing:
+    """A subscriber's ring that refills as fast as it is read: a 500 Hz key read by a thread that waits
+    for the GIL between reads. It runs dry only after `limit` reads."""
+
+    def __init__(self, raw: bytes, limit: int = 10_000) -> None:
+        self.sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: raw))
+        self.limit, self.reads = limit, 0
+
+    def try_recv(self) -> SimpleNamespace | None:
+        self.reads += 1
+        return None if self.reads > self.limit else self.sample
+
+    def undeclare(self) -> None:
+        pass
+
+
+class RingSession:
+    def __init__(self) -> None:
+        self.rings: dict[str, EndlessRing] = {}
+
+    def declare_subscriber(self, key, handler):
+        msg = (
+            Limits(7, np.full(3, 10.0), 1.0, 1.0, 5.0, Lifecycle.RUNNING)
+            if key == K.limits
+            else Truth(7, np.zeros(3))
+        )
+        self.rings[key] = EndlessRing(codec.encode(msg))
+        return self.rings[key]
+
+
+def test_a_live_pull_reads_each_ring_at_most_its_capacity_so_a_refilling_key_never_holds_the_view():
+    """CI: under load the view's thread read a 500 Hz ring that refilled between two reads, never got to
+    the end of it, and showed 3 telemetry samples in a whole run."""
+    session = RingSession()
+    live = feed.LiveFeed(session, "r0", ListSink(), SCENE)
+    live.declare()
+    live.pull()
+    reads = {key.split("/", 2)[2]: ring.reads for key, ring in session.rings.items()}
+    assert reads == {
+        "robot/state": 1, "robot/truth": 1, "controller/telemetry": 1, "supervisor/limits": feed.LIMITS_KEPT,
+        **{tail: feed.EVENTS_MAX for tail in feed.EVENTS},
+    }  # fmt: skip
+    assert live.stats.received == 3 + feed.LIMITS_KEPT + len(feed.EVENTS) * feed.EVENTS_MAX
+    control = EndlessRing(b"")
+    while control.try_recv() is not None:  # read until empty, as the first version did
+        pass
+    assert control.reads == control.limit + 1  # it would have held the view this long
 
 
 def test_a_recording_is_fed_at_the_view_rate_and_bad_messages_are_counted(tmp_path):
