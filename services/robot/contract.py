@@ -32,6 +32,7 @@ class SpeedjCounters:
     rejected: int = 0  # malformed or out-of-limit commands
     ignored: int = 0  # well-formed commands while not enabled (not running, stale, vetoed, stopped)
     watchdog_stops: int = 0  # no accepted command for robot.watchdog_ms
+    stale: int = 0  # valid commands answering a state robot.watchdog_ms old or older: left to the watchdog
     last_error: str = ""
 
 
@@ -41,7 +42,8 @@ class SpeedjContract:
     - a command is rejected unless qd has n finite values within qd_max, 0 < a <= robot.accel_max
       and t >= 0;
     - with t > 0 it expires after t (rounded up to whole ticks);
-    - the watchdog: no accepted command for robot.watchdog_ms brings a controlled stop.
+    - the watchdog: no accepted command for robot.watchdog_ms brings a controlled stop;
+    - a command answering a state robot.watchdog_ms old or older is stale and not acted on.
 
     Ticks, not summed float seconds: those made the watchdog trip after 10 or 11 ticks depending on
     when the command came. 20 ms = 10 ticks at 500 Hz.
@@ -77,13 +79,22 @@ class SpeedjContract:
             return "speedj t must be >= 0"
         return ""
 
-    def admit(self, cmd: SpeedJ) -> bool:
-        """Validate; a rejected command is counted with its reason."""
+    def admit(self, cmd: SpeedJ, seq: int) -> bool:
+        """Validate for acting at tick seq; a rejected command is counted with its reason.
+
+        A valid command that answers a state watchdog_ticks or more before seq is stale: it was
+        computed from where the robot was a watchdog period ago (a backlog on a loaded host). It is
+        counted and not acted on, so the watchdog measures the age of the data, not of the message.
+        """
         error = self.validate(cmd)
         if error:
             self.counters.rejected += 1
             self.counters.last_error = error
-        return not error
+            return False
+        if seq - cmd.seq >= self.watchdog_ticks:
+            self.counters.stale += 1
+            return False
+        return True
 
     def accel(self, cmd: SpeedJ) -> float:
         return min(float(cmd.a), self.accel_max)

@@ -64,7 +64,7 @@ class RtdeCore:
     # -- commands -----------------------------------------------------------------------------
     def speedj(self, cmd: SpeedJ) -> bool:
         """Accept a valid command; reject (and count) anything malformed or past the limits."""
-        if not self.contract.admit(cmd):
+        if not self.contract.admit(cmd, self.seq):
             return False
         if self.protective:
             self.counters.ignored += 1

@@ -213,7 +213,7 @@ class UrAdapter:
         self._stop(self.cfg.robot.protective_stop_decel if self.protective else a)
 
     def _speedj(self, cmd: SpeedJ) -> None:
-        if not self.contract.admit(cmd):
+        if not self.contract.admit(cmd, self.seq):
             return
         qd = [float(v) for v in cmd.qd]
         if not self.control.speedJ(qd, self.contract.accel(cmd), float(cmd.t)):  # t = 0: until the next

@@ -66,12 +66,14 @@ def speedj(seq: int) -> Arrival:
 
 
 def drive(shell: RobotShell, lifecycle: Lifecycle, seconds: float, until=lambda: True) -> None:
-    """Feed fresh limits and a speedj every 4 ms, as the supervisor and controller would: for `seconds`,
-    then on until `until()` holds (10 s at most; a loaded machine may not schedule the shell's thread)."""
+    """Feed fresh limits and a speedj every 4 ms, as the supervisor and controller would (the speedj answers
+    the newest state): for `seconds`, then on until `until()` holds (10 s at most; a loaded machine may
+    not schedule the shell's thread)."""
     t_min, t_max, k = time.monotonic() + seconds, time.monotonic() + 10.0, 0
     while time.monotonic() < t_min or (not until() and time.monotonic() < t_max):
         shell.limits.put(k, limits(k, lifecycle))
-        shell.speedj.put(k, speedj(k))
+        seq = shell.core.seq
+        shell.speedj.put(seq, speedj(seq))
         k += 1
         time.sleep(0.004)
 

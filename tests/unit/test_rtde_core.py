@@ -29,13 +29,20 @@ def make_core(env: str = "pointmass", **robot) -> RtdeCore:
     return core
 
 
-def cmd(*qd: float, a: float = 20.0, t: float = 0.0) -> SpeedJ:
-    return SpeedJ(0, np.array(qd, dtype=float), a, t)
+def cmd(*qd: float, a: float = 20.0, t: float = 0.0, seq: int = 0) -> SpeedJ:
+    """A speedj answering state(seq): give it the core's newest seq where it is to be acted on."""
+    return SpeedJ(seq, np.array(qd, dtype=float), a, t)
 
 
 def run(core: RtdeCore, c: SpeedJ | None, ticks: int, enabled: bool = True) -> np.ndarray:
-    """Tick `ticks` times (re-sending c each tick); the joint velocities after each tick."""
-    return np.array([core.tick(c, enabled, False).actual_qd for _ in range(ticks)])
+    """Tick `ticks` times (c sent again each tick, answering the newest state as a controller does);
+    the joint velocities after each tick."""
+    return np.array([core.tick(fresh(core, c), enabled, False).actual_qd for _ in range(ticks)])
+
+
+def fresh(core, c: SpeedJ | None) -> SpeedJ | None:
+    """c as the answer to the core's newest state (a command for an old state is stale: contract.py)."""
+    return None if c is None else dataclasses.replace(c, seq=core.seq)
 
 
 def cruise(core: RtdeCore, *qd: float) -> None:
@@ -79,7 +86,7 @@ def test_speedj_on_mujoco_ramps_and_the_joints_follow():
     target, a = np.array([0.2, -0.1, 0.15, 0.3, -0.2, 0.1]), 20.0
     profile, actual = [], []
     for _ in range(100):
-        actual.append(core.tick(cmd(*target, a=a), True, False).actual_qd)
+        actual.append(core.tick(cmd(*target, a=a, seq=core.seq), True, False).actual_qd)
         profile.append(core.qd_cmd.copy())
     k = np.arange(1, 101)
     expected = np.minimum(k * a * DT / 0.3, 1.0)[:, None] * target  # leading axis: wrist_1
@@ -90,8 +97,8 @@ def test_speedj_on_mujoco_ramps_and_the_joints_follow():
 def test_the_joint_speed_limit_is_enforced():
     core = make_core()
     cruise(core, 0.2, 0.0, 0.0)
-    assert core.speedj(cmd(1.0, -1.0, 0.0))  # exactly at qd_max (1 m/s on the point mass)
-    assert not core.speedj(cmd(1.01, 0.0, 0.0))
+    assert core.speedj(cmd(1.0, -1.0, 0.0, seq=core.seq))  # exactly at qd_max (1 m/s on the point mass)
+    assert not core.speedj(cmd(1.01, 0.0, 0.0, seq=core.seq))
     assert core.counters.rejected == 1 and "speed limit" in core.counters.last_error
     assert np.allclose(core.qd_target, [1.0, -1.0, 0.0])  # the last valid command stands
 
@@ -99,17 +106,17 @@ def test_the_joint_speed_limit_is_enforced():
 def test_the_joint_speed_limits_on_mujoco_are_the_ur10e_ones():
     core = make_core("mujoco")
     limit = np.deg2rad([120, 120, 180, 180, 180, 180])
-    assert core.speedj(cmd(*limit))
+    assert core.speedj(cmd(*limit, seq=core.seq))
     for j in range(6):
         over = limit.copy()
         over[j] *= 1.01
-        assert not core.speedj(cmd(*over))
+        assert not core.speedj(cmd(*over, seq=core.seq))
     assert core.counters.rejected == 6 and core.counters.accepted == 1
 
 
 def test_an_acceleration_above_accel_max_is_rejected_not_clamped():
     core = make_core(accel_max=10.0)
-    assert not core.speedj(cmd(0.5, 0.0, 0.0, a=10.5))
+    assert not core.speedj(cmd(0.5, 0.0, 0.0, a=10.5, seq=core.seq))
     assert core.counters.rejected == 1 and "speedj a" in core.counters.last_error
     assert np.allclose(run(core, None, 5), 0.0)  # nothing was started
     qd = run(core, cmd(0.5, 0.0, 0.0, a=10.0), 5)  # at the limit: accepted, ramps at 10
@@ -118,7 +125,7 @@ def test_an_acceleration_above_accel_max_is_rejected_not_clamped():
 
 def test_speedj_t_expires_into_a_stop_at_the_fixed_deceleration():
     core = make_core()
-    core.tick(cmd(0.3, 0.15, 0.0, a=40.0, t=0.01), True, False)  # 5 ticks, then stop
+    core.tick(cmd(0.3, 0.15, 0.0, a=40.0, t=0.01, seq=core.seq), True, False)  # 5 ticks, then stop
     qd = run(core, None, 30)
     # ticks 0..4 carry the command (0.08 rad/s per tick up to 0.3), tick 5 starts the stop
     assert np.allclose(qd[:4, 0], np.minimum(0.08 * np.arange(2, 6), 0.3))
@@ -149,6 +156,19 @@ def test_the_watchdog_stops_after_watchdog_ms_without_a_command(watchdog_ms):
     assert core.counters.watchdog_stops == 1  # counted once per stop
 
 
+def test_a_command_for_a_state_a_watchdog_period_old_is_stale_and_the_watchdog_stops():
+    """A backlog on a loaded host delivers speedj in time for the watchdog but computed from an old
+    pose: such commands must not keep the robot moving (contract.py)."""
+    core = make_core()  # robot.watchdog_ms = 20: 10 ticks
+    cruise(core, 0.6, 0.0, -0.3)
+    assert core.speedj(cmd(0.6, 0.0, -0.3, seq=core.seq - 9))  # control: 9 ticks old is still fresh
+    accepted = core.counters.accepted
+    old = [core.tick(cmd(0.6, 0.0, -0.3, seq=core.seq - 10), True, False).actual_qd for _ in range(60)]
+    assert core.counters.accepted == accepted and core.counters.stale == 60 and core.counters.rejected == 0
+    assert core.counters.watchdog_stops == 1  # no fresh command for 20 ms: the controlled stop
+    assert np.allclose(old[-1], 0.0)
+
+
 def test_the_watchdog_decelerates_at_the_fixed_rate_not_the_last_a():
     core = make_core()
     run(core, cmd(0.3, 0.0, 0.0, a=1.0), 200)  # reaches 0.3 after 150 ticks at a = 1
@@ -169,7 +189,7 @@ def test_protective_stop_latches_at_the_fixed_deceleration(a):
     assert s.safety_status_bits & (1 << 2) and not s.safety_status_bits & 1
     assert s.runtime_state == T.RUNTIME_STOPPED == 1
     assert core.counters.ignored == 40
-    assert not core.speedj(cmd(0.1, 0.0, 0.0)) and np.allclose(core.qd_target, 0.0)
+    assert not core.speedj(cmd(0.1, 0.0, 0.0, seq=core.seq)) and np.allclose(core.qd_target, 0.0)
 
 
 def test_speed_stop_cannot_change_a_latched_stops_deceleration():
@@ -195,7 +215,7 @@ def test_unlock_is_refused_for_5_s_then_accepted():
     assert s.safety_mode == T.SAFETY_MODE_NORMAL and s.runtime_state == T.RUNTIME_PLAYING
     assert s.safety_status_bits == T.SAFETY_BIT_NORMAL
     assert np.allclose(s.actual_qd, 0.0)  # unlocking does not restart motion
-    assert core.speedj(cmd(0.1, 0.0, 0.0))  # a new command does
+    assert core.speedj(cmd(0.1, 0.0, 0.0, seq=core.seq))  # a new command does
 
 
 def test_unlock_without_a_stop_is_refused():
@@ -205,7 +225,7 @@ def test_unlock_without_a_stop_is_refused():
 def test_a_veto_triggers_the_protective_stop_in_the_same_tick():
     core = make_core()
     cruise(core, 0.6, 0.3, 0.0)
-    s = core.tick(cmd(0.6, 0.3, 0.0), True, True)
+    s = core.tick(cmd(0.6, 0.3, 0.0, seq=core.seq), True, True)
     assert s.safety_mode == T.SAFETY_MODE_PROTECTIVE_STOP
     assert np.allclose(s.actual_qd, [0.6 - STOP_DECEL * DT, 0.3 - 0.5 * STOP_DECEL * DT, 0.0])
     assert core.counters.ignored == 1
