@@ -104,7 +104,12 @@ def test_liveliness_token_lost_on_sigkill(router, mode):
             assert procs.wait_for_token(s, KEYS.all_alive, timeout_s=5) < 5
             t_kill = time.monotonic()
             child.kill()  # SIGKILL
+            # history=True may deliver the token's PUT twice (the history reply and the live declaration:
+            # CI saw a second PUT where the DELETE was expected); a PUT is fine only from before the kill
             t, kind = events.get(timeout=15)
+            while kind == zenoh.SampleKind.PUT:
+                assert t < t_kill, "the token was put again after its holder was killed"
+                t, kind = events.get(timeout=15)
             assert kind == zenoh.SampleKind.DELETE
             loss_ms = (t - t_kill) * 1e3
             print(f"liveliness loss detected after {loss_ms:.1f} ms ({mode} holder)", file=sys.stderr)
