@@ -71,7 +71,7 @@ def _order(key: str) -> int:
 
 @dataclass
 class FeedStats:
-    received: int = 0  # samples (or recorded messages) offered
+    received: int = 0  # samples taken from the rings (not those a ring dropped), or recorded messages
     shown: int = 0  # messages mapped to log calls
     undecodable: int = 0
     calls: int = 0
