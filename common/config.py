@@ -135,6 +135,7 @@ class ControllerConfig:
     w_ff_max_n: tuple = vec(0.0, 1e4, (200, 200, 200, 20, 20, 20))  # [N]
     force_limit_n: float = num(1.0, 1000.0, 140.0)  # ISO/TS 15066 quasi-static, hand
     max_x_err_m: float = num(1e-3, 10.0, 1.0)  # x_d pauses while |x_err| exceeds this
+    max_track_err_m: float = num(1e-4, 0.1, 0.003)  # re-anchor when the arm lags the admittance by more [m]
     ik_damping: float = num(1e-6, 1.0, 0.01)  # DLS lambda
     ik_pos_gain: float = num(0.0, 500.0, 50.0)  # pose-tracking gain on the admittance [1/s]
     ik_rot_gain: float = num(0.0, 500.0, 50.0)  # orientation hold gain [1/s]

@@ -56,7 +56,20 @@ def solve(
     close the loop on the pose so integration drift and the damping bias cannot accumulate; the
     speed limit is met by scaling the whole vector, which keeps the TCP direction.
     """
-    st = kin.evaluate(q)
+    return solve_at(kin.evaluate(q), kin.qd_max, v_des, p_des, R_des, damping, pos_gain, rot_gain)
+
+
+def solve_at(
+    st: KinState,
+    qd_max: np.ndarray,
+    v_des: np.ndarray,
+    p_des: np.ndarray,
+    R_des: np.ndarray,
+    damping: float,
+    pos_gain: float,
+    rot_gain: float,
+) -> IkResult:
+    """solve() from a kinematic state already evaluated at q (the controller evaluates it once a tick)."""
     pos_err = np.asarray(p_des, dtype=float) - st.p
     rot_err = pin.log3(np.asarray(R_des, dtype=float) @ st.R.T)
     # the twist in plain floats (the same IEEE operations as numpy's, without its per-call cost)
@@ -79,7 +92,7 @@ def solve(
     A = J @ J.T
     A.flat[::7] += damping * damping  # the diagonal of the 6x6
     qd = J.T @ _solve(A, twist)
-    ratio = max([abs(v) / m for v, m in zip(qd.tolist(), kin.qd_max.tolist(), strict=True)])
+    ratio = max([abs(v) / m for v, m in zip(qd.tolist(), qd_max.tolist(), strict=True)])
     if ratio > 1.0:
         scale = 1.0 / ratio
         return IkResult(qd * scale, pos_err, rot_err, scale)
@@ -87,11 +100,11 @@ def solve(
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:
-    """solve() with a controller configuration's ik_* gains, as the controller calls it:
-    (q, v_des, p_des, R_des) -> qd."""
-    c = controller
+    """solve_at() with a controller configuration's ik_* gains, as the controller calls it:
+    (kinematic state at q, v_des, p_des, R_des) -> qd."""
+    c, qd_max = controller, kin.qd_max
 
-    def qd(q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
-        return solve(kin, q, v_des, p_des, R_des, c.ik_damping, c.ik_pos_gain, c.ik_rot_gain).qd
+    def qd(st: KinState, v_des: np.ndarray, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+        return solve_at(st, qd_max, v_des, p_des, R_des, c.ik_damping, c.ik_pos_gain, c.ik_rot_gain).qd
 
     return qd

@@ -14,6 +14,7 @@ from upaa.common.law import adaptation, admittance, tank, valve, wrench
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.law.reference import reference_at
 from upaa.common.model import ik, kinematics
+from upaa.common.model.kinematics import KinState
 from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, axes
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Telemetry
@@ -22,12 +23,12 @@ from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Tel
 class Kinematics(Protocol):
     n: int  # joints: the length of state.actual_q
 
-    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def evaluate(self, q: np.ndarray) -> KinState: ...
 
 
 class IkSolver(Protocol):
     def __call__(
-        self, q: np.ndarray, v_des: np.ndarray, p_des: np.ndarray, r_des: np.ndarray
+        self, st: KinState, v_des: np.ndarray, p_des: np.ndarray, r_des: np.ndarray
     ) -> np.ndarray: ...
 
 
@@ -81,6 +82,7 @@ class ControllerCore:
         self.tare_outcome: TareOutcome | None = None
         self.params = LiveParams(cfg, "controller")  # `upaa param set` and --param-at, at tick boundaries
         self.param_tick = -1  # the tick of the newest live parameter change
+        self.reanchors = 0  # RUNNING ticks on which the arm had not followed (max_track_err_m)
 
     @classmethod
     def for_robot(cls, cfg: Config) -> ControllerCore:
@@ -118,9 +120,9 @@ class ControllerCore:
         if self.tare_requests != self._tares_taken:
             self._tares_taken = self.tare_requests
             self._begin_tare(state.seq, running, ft_stale)
+        st = self.kin.evaluate(state.actual_q)  # the measured pose and the IK's Jacobian, once a tick
         if not running:
-            p_meas, r_meas = self.kin.forward(state.actual_q)  # running, the IK evaluates the pose itself
-            out = self._hold(state, limits, p_meas, r_meas, w_meas)
+            out = self._hold(state, limits, st, w_meas)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
             self.started = True
@@ -130,7 +132,20 @@ class ControllerCore:
             self._end_tare(
                 state.seq, "RUNNING began before ft.tare_ticks samples were taken: the old tare stays"
             )
-        return self._run(state, limits, w_meas)
+        self._keep_track(st.p)
+        return self._run(state, limits, w_meas, st)
+
+    def _keep_track(self, p_meas: np.ndarray) -> None:
+        """The arm did not follow (its watchdog stopped it, or its commands came late) when the admittance
+        pose is more than max_track_err_m from the measured one; the IK's catch-up would be a lurch of
+        ik_pos_gain x the gap. So x and x_d move together to the arm (x_err, Kp and w_ff go on) and the
+        admittance velocity restarts from 0 (docs/architecture.md, "Tracking")."""
+        gap = p_meas - self.adm.x
+        gx, gy, gz = gap.tolist()
+        if gx * gx + gy * gy + gz * gz > self.cfg.controller.max_track_err_m**2:
+            self.reanchors += 1
+            self.origin = self.origin + gap
+            self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
 
     def _begin_tare(self, k: int, running: bool, ft_stale: bool) -> None:
         """`upaa tare` at tick k: refused while RUNNING or the sensor is silent; else the next
@@ -143,14 +158,14 @@ class ControllerCore:
     def _end_tare(self, k: int, refused: str = "") -> None:
         self.tare_outcome = TareOutcome(k, not refused, refused, tuple(float(v) for v in self.ft.tare))
 
-    def _hold(self, state, limits, p_meas, r_meas, w_meas) -> ControllerOutput:
+    def _hold(self, state, limits, st: KinState, w_meas) -> ControllerOutput:
         """Not running: no task clock, no adaptation; follow the measured pose; tare the sensor."""
         if self.ft.retaring:
             if self.ft.add_retare_sample(w_meas):
                 self._end_tare(state.seq)
         elif not self.started:
             self.ft.add_tare_sample(w_meas)
-        self.anchor(p_meas, r_meas)
+        self.anchor(st.p, st.R)
         ref = reference_at(self.cfg.task, self.origin, self.tau)
         zeros, ones = np.zeros(M_AXES), np.ones(M_AXES)
         kd = admittance.damping_kd(self.kp, self.mass, self.cfg.controller.damping)
@@ -162,10 +177,10 @@ class ControllerCore:
             drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
             param_tick=self.param_tick,
         )  # fmt: skip
-        qd = self.ik(state.actual_q, zeros, p_meas, self.r_des)
+        qd = self.ik(st, zeros, st.p, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
 
-    def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray) -> ControllerOutput:
+    def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray, st: KinState) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
         t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
         w_ext = self.ft.update(w_meas).copy()
@@ -203,7 +218,7 @@ class ControllerCore:
         self.kp, self.w_ff = adaptation.adapt(
             c.adaptation, self.kp, self.w_ff, eps, gamma_star, self.gains, dt
         )
-        qd = self.ik(state.actual_q, self.adm.xdot, self.adm.x, self.r_des)
+        qd = self.ik(st, self.adm.xdot, self.adm.x, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
 
     def _speedj(self, state: RobotState, qd: np.ndarray) -> SpeedJ:

@@ -57,7 +57,8 @@ class ControllerShell:
         """The hot path's timings, computed when the status is asked for."""
         pacer = self.pacer.metrics() if self.pacer else {}
         bias = {f"ft_bias_{a}_n": float(v) for a, v in zip("xyz", self.core.ft.tare, strict=True)}
-        return {**self.wait.percentiles_us("wait"), **self.compute.percentiles_us("compute"), **pacer, **bias}
+        timings = {**self.wait.percentiles_us("wait"), **self.compute.percentiles_us("compute"), **pacer}
+        return {**timings, **bias, "reanchors": float(self.core.reanchors)}
 
     def on_tare(self, payload: bytes) -> dict[str, Any]:
         """`upaa tare`: taken at the next tick; the reply waits for the window of ft.tare_ticks samples."""

@@ -39,6 +39,7 @@ class RtdeCore:
             faults.schedule(specs, "ft.bias"),
         )
         self.fault_stop = faults.schedule(specs, "robot.protective_stop")
+        self.fault_lost = faults.schedule(specs, "robot.lost_speedj")
         self.fault_overspeed, self.fault_leak = (
             faults.schedule(specs, "robot.overspeed"),
             faults.schedule(specs, "robot.power_leak"),
@@ -116,6 +117,8 @@ class RtdeCore:
         """
         if veto or faults.active(self.fault_stop, self.t):
             self.protective_stop()
+        if faults.active(self.fault_lost, self.t):
+            cmd = None  # robot.lost_speedj: it never arrived
         if cmd is not None:
             if enabled:
                 self.speedj(cmd)

@@ -28,10 +28,12 @@ VETO_TICKS = {"stale_ft": 150}
 EXTRA = {"controller.ignore_alpha": ["tank.initial_j=1.0"], "ft.silent": ['ft.source="can"']}
 K0 = round(START_S / DT)
 FROM_START = ("ft.bias", "controller.ignore_alpha")  # a bias to tare; a tank too small from the start
+LOST_S = 0.17  # robot.lost_speedj clears after this (tests/unit/test_faults.py)
+CLEARS = {"robot.lost_speedj": f"+{LOST_S}"}
 
 
 def cfg(name: str, mode_sets: tuple[str, ...] = ()):
-    spec = f"{name}@{0 if name in FROM_START else START_S}"
+    spec = f"{name}@{0 if name in FROM_START else START_S}{CLEARS.get(name, '')}"
     return load_config(overrides=[*BASE, *EXTRA.get(name, ()), *mode_sets, f'scenario.faults=["{spec}"]'],
                        controller="upaa")  # fmt: skip
 
@@ -82,6 +84,13 @@ def check_no_veto_outcome(name: str, c, result) -> None:
         assert abs(p[-1] - c.controller.p_plus_initial) < abs(p[K0] - c.controller.p_plus_initial)
     elif name == "controller.ignore_alpha":  # the draw cap holds T at T- exactly
         assert abs(result.summary["tank_min_j"] - c.tank.t_min_j) < 1e-12 and d["alpha"].min() == 0.0
+    elif name == "robot.lost_speedj":  # the watchdog stopped the arm; then on, within the catch-up bound
+        speed = np.linalg.norm(d["tcp_speed"], axis=1)
+        plain_run = run_inprocess(load_config(overrides=BASE, controller="upaa"))
+        plain = np.linalg.norm(plain_run.series["tcp_speed"], axis=1)
+        k1 = K0 + round(LOST_S / DT)
+        assert speed[K0 + 25 : k1].max() < STOPPED
+        assert speed[k1:].max() <= plain.max() + c.controller.ik_pos_gain * c.controller.max_track_err_m
     elif name == "ft.bias":  # tared out: w_ext as without the bias (the unit test bounds it by the noise)
         plain = run_inprocess(load_config(overrides=BASE, controller="upaa")).series
         assert np.mean(d["force"][:, :3] - plain["force"][:, :3]) == pytest.approx(faults.FT_BIAS_N)

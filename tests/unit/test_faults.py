@@ -173,3 +173,27 @@ def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears(
     # granted: ARMED until the robot unlocks its protective stop (5 s after it), then RUNNING again
     assert running[clear_at + 1 :].any()
     assert first_tick(START_S + 5.0) <= clear_at + 1 + int(np.argmax(running[clear_at + 1 :]))
+
+
+LOST_S = 0.17  # the longest run of stale commands in a recorded `upaa up --secure` run (docs/faults.md)
+
+
+def test_lost_commands_stop_the_arm_and_the_push_goes_on_without_a_lurch():
+    """robot.lost_speedj for 170 ms: the watchdog stops the arm, the controller's admittance would run on
+    1.7 cm ahead of it. Re-anchored (controller.max_track_err_m), the catch-up stays within
+    ik_pos_gain x max_track_err_m of the push's own speed; without it (the control) the catch-up lurch
+    trips the supervisor."""
+    c = load_config().controller
+    plain = run().series
+    res = with_fault(f"robot.lost_speedj@{START_S}+{LOST_S}")
+    s, d = res.summary, res.series
+    assert not s["vetoed"], s
+    k0, k1 = first_tick(START_S), first_tick(START_S + LOST_S)
+    speed, plain_speed = (np.linalg.norm(x["tcp_speed"], axis=1) for x in (d, plain))
+    assert plain_speed[k0] > 0.02 and speed[k0 + 25 : k1].max() < STOPPED  # moving, then stopped
+    assert speed[k1:].max() <= plain_speed.max() + c.ik_pos_gain * c.max_track_err_m
+    # the push lost at most the window at the push's speed, plus the tool's re-acceleration
+    assert s["box_travel_m"] >= run().summary["box_travel_m"] - 2 * LOST_S * plain_speed.max()
+    control = with_fault(f"robot.lost_speedj@{START_S}+{LOST_S}", "controller.max_track_err_m=0.1")
+    assert control.summary["vetoed"] and control.summary["veto_tick"] > k1, control.summary
+    assert np.linalg.norm(control.series["tcp_speed"], axis=1).max() > 3 * plain_speed.max()

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from upaa.common.config import load_config
 from upaa.common.law import admittance, tank
+from upaa.common.model.kinematics import KinState
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore
 
@@ -18,11 +19,11 @@ class FakeKinematics:
 
     n = 3
 
-    def forward(self, q):
-        return q[:3].copy(), np.eye(3)
+    def evaluate(self, q):
+        return KinState(q[:3].copy(), np.eye(3), np.vstack([np.eye(3), np.zeros((3, 3))]))
 
 
-def fake_ik(q, v_des, p_des, r_des):
+def fake_ik(st, v_des, p_des, r_des):
     return v_des.copy()
 
 
