@@ -160,3 +160,26 @@ def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears(
         wait_until(system, lambda: newest_limits().lifecycle == Lifecycle.RUNNING, 15.0, "RUNNING")
         wait_until(system, lambda: speed(newest(system)[0]) > 0.01, 10.0, "motion after the reset")
         system.check_alive()
+
+
+def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_veto():
+    """robot.lost_speedj@2+0.17 in realtime: the watchdog stops the arm, the controller re-anchors, and
+    the push completes with no veto (holds allowed) and no catch-up beyond its bound."""
+    sets = [*BASE, "task.distance=0.4"]
+    c = load_config(overrides=[*sets, f'scenario.faults=["robot.lost_speedj@2+{LOST_S}"]'], controller="upaa")
+    with System(c, "realtime") as system:
+        result = system.result(system.wait_for_end())
+        states = system.collector.state.copy()
+        controller = system.status("controller", 1.0)
+        system.check_alive()
+    assert not result.summary["vetoed"], result.summary
+    assert controller is not None and controller.metrics["reanchors"] >= 1  # it re-anchored
+    k0, k1 = round(2.0 / DT), round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
+    before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
+    stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
+    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
+    plain = np.linalg.norm(
+        run_inprocess(load_config(overrides=sets, controller="upaa")).series["tcp_speed"], axis=1
+    )
+    bound = plain.max() + c.controller.ik_pos_gain * c.controller.max_track_err_m
+    assert max(speed(states[k]) for k in states if k >= k1) <= bound
