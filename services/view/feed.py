@@ -20,6 +20,8 @@ DATA = ("robot/state", "robot/truth", "controller/telemetry", "supervisor/limits
 EVENTS = ("supervisor/veto", "supervisor/kill", "supervisor/reset", "robot/stop")  # rare: every one
 EVENTS_MAX = 1024  # rare messages kept between two flushes; a flood past it drops the oldest
 LIMITS_KEPT = 2048  # limits samples kept between two pulls: 4 s at 500 Hz, for a view thread held up
+PULL_MAX = 128  # most samples a live pull reads from one ring: each read can wait for the GIL (1.4 ms
+# under load), and a pull that drained 2048 limits took 2.8 s, so telemetry was shown every 3 s
 RATE_HZ = 50.0  # default view rate: every 10th tick of the 500 Hz loop
 
 
@@ -146,10 +148,11 @@ class LiveFeed:
                 (key, kept, self.session.declare_subscriber(key, zenoh.handlers.RingChannel(kept)))
             )
 
-    def pull(self) -> None:
-        """Everything the rings hold, into the sampler, then to the sink."""
+    def pull(self, most: int = PULL_MAX) -> None:
+        """Up to `most` samples of each ring (what it held, never more: a 500 Hz key refills while it is
+        read), into the sampler, then to the sink. A backlog of limits drains over several pulls."""
         for key, kept, sub in self._subs:
-            for _ in range(kept):  # what the ring held, never more: a 500 Hz key refills while it is read
+            for _ in range(min(kept, most)):
                 sample = sub.try_recv()
                 if sample is None:
                     break
@@ -170,7 +173,7 @@ class LiveFeed:
         if self._thread.is_alive():
             self._thread.join()
         with contextlib.suppress(Exception):  # a session already closed has nothing more to give
-            self.pull()
+            self.pull(most=LIMITS_KEPT)  # all the rings hold: the end of the run, its events among them
         for _, _, sub in self._subs:
             with contextlib.suppress(Exception):
                 sub.undeclare()

@@ -189,10 +189,13 @@ def test_a_live_pull_reads_each_ring_at_most_its_capacity_so_a_refilling_key_nev
     live.pull()
     reads = {key.split("/", 2)[2]: ring.reads for key, ring in session.rings.items()}
     assert reads == {
-        "robot/state": 1, "robot/truth": 1, "controller/telemetry": 1, "supervisor/limits": feed.LIMITS_KEPT,
-        **{tail: feed.EVENTS_MAX for tail in feed.EVENTS},
-    }  # fmt: skip
-    assert live.stats.received == 3 + feed.LIMITS_KEPT + len(feed.EVENTS) * feed.EVENTS_MAX
+        "robot/state": 1, "robot/truth": 1, "controller/telemetry": 1, "supervisor/limits": feed.PULL_MAX,
+        **{tail: feed.PULL_MAX for tail in feed.EVENTS},
+    }  # fmt: skip  # a live pull: at most PULL_MAX of a ring (CI: 2048 limits reads took 2.8 s)
+    assert live.stats.received == 3 + (1 + len(feed.EVENTS)) * feed.PULL_MAX
+    live.close()  # the last pull reads all each ring holds
+    assert session.rings[K.limits].reads == feed.PULL_MAX + feed.LIMITS_KEPT
+    assert all(session.rings[K.key(t)].reads == feed.PULL_MAX + feed.EVENTS_MAX for t in feed.EVENTS)
     control = EndlessRing(b"")
     while control.try_recv() is not None:  # read until empty, as the first version did
         pass
