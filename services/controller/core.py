@@ -140,11 +140,11 @@ class ControllerCore:
         pose is more than max_track_err_m from the measured one; the IK's catch-up would be a lurch of
         ik_pos_gain x the gap. So x and x_d move together to the arm (x_err, Kp and w_ff go on) and the
         admittance velocity restarts from 0 (docs/architecture.md, "Tracking")."""
-        gap = p_meas - self.adm.x
-        gx, gy, gz = gap.tolist()
+        (px, py, pz), (ax, ay, az) = p_meas.tolist(), self.adm.x.tolist()  # floats: no array a tick
+        gx, gy, gz = px - ax, py - ay, pz - az
         if gx * gx + gy * gy + gz * gz > self.cfg.controller.max_track_err_m**2:
             self.reanchors += 1
-            self.origin = self.origin + gap
+            self.origin = self.origin + (p_meas - self.adm.x)
             self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
 
     def _begin_tare(self, k: int, running: bool, ft_stale: bool) -> None:

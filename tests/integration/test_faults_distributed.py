@@ -86,11 +86,9 @@ def check_no_veto_outcome(name: str, c, result) -> None:
         assert abs(result.summary["tank_min_j"] - c.tank.t_min_j) < 1e-12 and d["alpha"].min() == 0.0
     elif name == "robot.lost_speedj":  # the watchdog stopped the arm; then on, within the catch-up bound
         speed = np.linalg.norm(d["tcp_speed"], axis=1)
-        plain_run = run_inprocess(load_config(overrides=BASE, controller="upaa"))
-        plain = np.linalg.norm(plain_run.series["tcp_speed"], axis=1)
         k1 = K0 + round(LOST_S / DT)
         assert speed[K0 + 25 : k1].max() < STOPPED
-        assert speed[k1:].max() <= plain.max() + c.controller.ik_pos_gain * c.controller.max_track_err_m
+        assert speed[k1:].max() <= catch_up_bound(BASE, c)
     elif name == "ft.bias":  # tared out: w_ext as without the bias (the unit test bounds it by the noise)
         plain = run_inprocess(load_config(overrides=BASE, controller="upaa")).series
         assert np.mean(d["force"][:, :3] - plain["force"][:, :3]) == pytest.approx(faults.FT_BIAS_N)
@@ -178,8 +176,12 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
-    plain = np.linalg.norm(
-        run_inprocess(load_config(overrides=sets, controller="upaa")).series["tcp_speed"], axis=1
-    )
-    bound = plain.max() + c.controller.ik_pos_gain * c.controller.max_track_err_m
-    assert max(speed(states[k]) for k in states if k >= k1) <= bound
+    assert max(speed(states[k]) for k in states if k >= k1) <= catch_up_bound(sets, c)
+
+
+def catch_up_bound(sets: list[str], c) -> float:
+    """The TCP speed a push may reach after lost commands: its own top speed without the fault, in
+    process, plus the re-anchored catch-up, ik_pos_gain x max_track_err_m (docs/architecture.md)."""
+    plain = run_inprocess(load_config(overrides=sets, controller="upaa")).series["tcp_speed"]
+    own_top_m_s = float(np.linalg.norm(plain, axis=1).max())
+    return own_top_m_s + c.controller.ik_pos_gain * c.controller.max_track_err_m

@@ -184,7 +184,8 @@ def test_lost_commands_stop_the_arm_and_the_push_goes_on_without_a_lurch():
     ik_pos_gain x max_track_err_m of the push's own speed; without it (the control) the catch-up lurch
     trips the supervisor."""
     c = load_config().controller
-    plain = run().series
+    plain_run = run()
+    plain = plain_run.series
     res = with_fault(f"robot.lost_speedj@{START_S}+{LOST_S}")
     s, d = res.summary, res.series
     assert not s["vetoed"], s
@@ -193,7 +194,7 @@ def test_lost_commands_stop_the_arm_and_the_push_goes_on_without_a_lurch():
     assert plain_speed[k0] > 0.02 and speed[k0 + 25 : k1].max() < STOPPED  # moving, then stopped
     assert speed[k1:].max() <= plain_speed.max() + c.ik_pos_gain * c.max_track_err_m
     # the push lost at most the window at the push's speed, plus the tool's re-acceleration
-    assert s["box_travel_m"] >= run().summary["box_travel_m"] - 2 * LOST_S * plain_speed.max()
+    assert s["box_travel_m"] >= plain_run.summary["box_travel_m"] - 2 * LOST_S * plain_speed.max()
     control = with_fault(f"robot.lost_speedj@{START_S}+{LOST_S}", "controller.max_track_err_m=0.1")
     assert control.summary["vetoed"] and control.summary["veto_tick"] > k1, control.summary
     assert np.linalg.norm(control.series["tcp_speed"], axis=1).max() > 3 * plain_speed.max()
