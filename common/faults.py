@@ -12,6 +12,7 @@ OVERSPEED = 1.0  # robot.overspeed: joint 0 driven at this [rad/s; m/s on the po
 LEAK_SPEED_M_S = 0.4  # robot.power_leak: the TCP speed the stuck servo keeps (below tcp_speed_max)
 NEVER_SENT = 2**31  # controller.stale_limits: added to the limits seq it cites
 OUT_OF_RANGE_FACTOR = 2.0  # estimator.out_of_range: publishes this times p_max
+SLOW_S = 0.003  # controller.slow: each answer takes this long, longer than the 2 ms period [s]
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,8 @@ CATALOGUE: tuple[Fault, ...] = (
           "veto unknown_limits_seq", "unknown_limits_seq"),
     Fault("controller.ignore_alpha", "controller", "applies alpha = 1 whatever the tank says",
           "no veto: the draw cap holds T at T- exactly (in process, lockstep)", ""),
+    Fault("controller.slow", "controller", f"takes {SLOW_S * 1e3:g} ms over each state (a starved process)",
+          "no veto: realtime holds on telemetry about old ticks; in process and lockstep unchanged", ""),
     Fault("robot.nonfinite_state", "robot", "NaN in actual_TCP_force", "veto nonfinite_state",
           "nonfinite_state"),
     Fault("robot.overspeed", "robot", f"drives joint 0 at {OVERSPEED} rad/s (m/s) while moving",

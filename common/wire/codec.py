@@ -112,8 +112,9 @@ _SPECS: dict[type, _Spec] = {
                 "veto_reason": "str",
                 "hold_reason": "str",
                 "holds": "seq",
+                "basis_seq": "lseq",  # -1: no state or telemetry judged yet
             },
-            version=2,  # 2: HOLD, hold_reason and holds
+            version=3,  # 2: HOLD, hold_reason and holds; 3: basis_seq
         ),
         _spec(PPlus, "p_plus", {"seq": "seq", "p_plus_w": _MPOS}),
         _spec(

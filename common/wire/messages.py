@@ -99,6 +99,7 @@ class Limits:
     veto_reason: str = ""
     hold_reason: str = ""  # in HOLD: the stale input ("state", "telemetry", "ft" or "heartbeat")
     holds: int = 0  # holds so far in this run
+    basis_seq: int = -1  # the robot tick these limits judged: min(newest state seq, newest telemetry seq)
 
 
 @dataclass(frozen=True, slots=True)

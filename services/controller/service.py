@@ -8,6 +8,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
+from upaa.common import faults
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore, ControllerOutput
@@ -40,6 +41,7 @@ class ControllerShell:
         self.put_telemetry = node.publisher(k.telemetry)
         self.replies = Replies(self.publish)  # a re-sent state(k) gets the same answer
         self.first = initial_limits(self.cfg)  # limits(-1), as the in-process runner has it
+        self.fault_slow = faults.schedule(self.cfg.scenario.faults, "controller.slow")
         self.stale_s = self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
         self.wait, self.compute = (
             Samples(),
@@ -84,6 +86,8 @@ class ControllerShell:
         return self.ft.measured(state, state.timestamp if self.node.mode == "lockstep" else time.monotonic())
 
     def handle(self, state: RobotState, t0: float | None = None) -> None:
+        if faults.active(self.fault_slow, state.seq * self.cfg.robot.dt_s):
+            time.sleep(faults.SLOW_S)  # controller.slow: longer than a period (the result is the same)
         state, ft_stale = self.measured(state)
         if self.node.mode == "lockstep":  # tick k uses limits(k-1), exactly as in process
             lim = self.first if state.seq == 0 else self.limits.wait_seq(state.seq - 1, self.node.stop).msg

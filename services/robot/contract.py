@@ -36,6 +36,11 @@ class SpeedjCounters:
     last_error: str = ""
 
 
+def watchdog_ticks(robot: RobotConfig) -> int:
+    """robot.watchdog_ms in whole ticks (20 ms = 10 ticks at 500 Hz)."""
+    return max(1, math.ceil(robot.watchdog_ms * 1e-3 / robot.dt_s - 1e-9))
+
+
 class SpeedjContract:
     """speedj(qd, a, t) as URScript gives it (docs/ur10e.md, "speedj"), counted in whole ticks.
 
@@ -51,7 +56,7 @@ class SpeedjContract:
 
     def __init__(self, n: int, qd_max: np.ndarray, robot: RobotConfig, counters: SpeedjCounters) -> None:
         self.n, self.qd_max, self.accel_max, self.dt = n, qd_max, robot.accel_max, robot.dt_s
-        self.watchdog_ticks = max(1, math.ceil(robot.watchdog_ms * 1e-3 / self.dt - 1e-9))
+        self.watchdog_ticks = watchdog_ticks(robot)
         self.counters = counters
         self.forget()
 

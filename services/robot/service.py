@@ -19,6 +19,7 @@ from upaa.common.config import Config
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Stop, Truth, Veto
 from upaa.services.robot.backends import Robot, make_robot
+from upaa.services.robot.contract import watchdog_ticks
 from upaa.services.shell.node import DEADLOCK_S, Arrival, DeadlockError, Mailbox, Node, run_service
 from upaa.services.shell.realtime import Deadline, GcPacer, LatencyLog
 from upaa.services.shell.security import Credentials
@@ -49,6 +50,8 @@ class RobotShell:
         self.controller_zid = ""  # locked at arming
         self.foreign = 0  # speedj from any other sender
         self.stops_seen = 0
+        self.basis_ticks = watchdog_ticks(self.cfg.robot)  # limits judging a tick this old are stale
+        self.stale_limits = 0  # realtime ticks not enabled because the limits judged an old tick
         self.latency = LatencyLog()
         self.published_t: dict[int, float] = {}
         self.ft_device = self._ft_device()
@@ -106,6 +109,7 @@ class RobotShell:
         c = self.core.counters
         names = [f.name for f in dataclasses.fields(c) if f.name != "last_error"]
         out = {f"robot_{name}": float(getattr(c, name)) for name in names}
+        out["robot_stale_limits"] = float(self.stale_limits)
         if self.rtde_server is not None:
             server, rc = self.rtde_server, self.rtde_server.counters
             out["rtde_clients"] = float(server.client_count)
@@ -125,25 +129,33 @@ class RobotShell:
             return None
         return arrival.msg
 
-    def gate(self, lim: Arrival | None, now: float) -> tuple[bool, bool]:
-        """(enabled, veto): moving needs fresh limits, RUNNING and no veto; a stop or veto is obeyed.
+    def gate(self, lim: Arrival | None, now: float, k: int) -> tuple[bool, bool]:
+        """(enabled, veto) at tick k: moving needs fresh limits, RUNNING and no veto; a stop or veto is
+        obeyed.
 
         Not enabled (stale limits, HOLD, ARMED) the core stops at the fixed deceleration without a
-        latch: the controlled stop of a HOLD. A veto is a latched protective stop."""
+        latch: the controlled stop of a HOLD. A veto is a latched protective stop. In realtime, fresh
+        limits arrived within heartbeat_timeout_ms and judged a tick less than watchdog_ms before k: a
+        backlog can deliver old limits in time (docs/architecture.md, "Content age")."""
         veto = self.stops.count > self.stops_seen
         self.stops_seen = self.stops.count
         if lim is None:
             return False, veto
         limits: Limits = lim.msg
         veto = veto or limits.veto
-        fresh = (
-            self.node.mode == "lockstep" or (now - lim.t) * 1e3 <= self.cfg.supervisor.heartbeat_timeout_ms
-        )
         if limits.lifecycle in (Lifecycle.ARMED, Lifecycle.RUNNING, Lifecycle.HOLD):
             self.node.lifecycle = limits.lifecycle
         if not veto and self.core.protective:
             self.core.unlock_protective_stop()  # refused for 5 s after the stop, as on a UR
-        return fresh and limits.lifecycle == Lifecycle.RUNNING and not veto, veto
+        running = limits.lifecycle == Lifecycle.RUNNING and not veto
+        if self.node.mode == "lockstep" or not running:
+            return running, veto
+        if (now - lim.t) * 1e3 > self.cfg.supervisor.heartbeat_timeout_ms:
+            return False, veto
+        if k - limits.basis_seq >= self.basis_ticks:
+            self.stale_limits += 1
+            return False, veto
+        return True, veto
 
     def latency_s(self, seq: int) -> float | None:
         """state(seq) published -> speedj(seq) received [s], None if either is unknown."""
@@ -167,7 +179,7 @@ class RobotShell:
             arrival = self._wait_speedj(k, state)
             lim = self.limits.wait_seq(k, self.node.stop)
             self.record_latency(k)
-            enabled, veto = self.gate(lim, time.monotonic())
+            enabled, veto = self.gate(lim, time.monotonic(), k)
             state = self.core.tick(pending, enabled, veto)
             pending = self.accept(arrival)
             self.node.ticks = state.seq
@@ -208,7 +220,7 @@ class RobotShell:
                 self.latency.miss(running)
             self.record_latency(k)
             pacer.tick()
-            enabled, veto = self.gate(self.limits.newest(), now)
+            enabled, veto = self.gate(self.limits.newest(), now, k)
             state = self.core.tick(pending, enabled, veto)
             self.publish(state)
             fresh, taken = self.speedj.count > taken, self.speedj.count

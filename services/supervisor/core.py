@@ -52,6 +52,7 @@ class SupervisorCore:
         self._drawn_j = 0.0
         self._stored_j = 0.0
         self._last_tel_seq = -1
+        self._last_state_seq = -1
         self._consecutive = False  # this telemetry directly follows the previous one
         self._drawn_delta_j = 0.0  # energy the last telemetry says it drew
         self._energy_gap_j = 0.0  # expected minus reported drawn energy, summed over consecutive telemetry
@@ -92,6 +93,7 @@ class SupervisorCore:
         self._approve_p_plus(inp)
         if inp.state is not None:
             self._filter_power(inp.state)
+            self._last_state_seq = inp.state.seq
         reason = self._check(inp) or self._grade_staleness(k, inp)
         blocker = (reason or self._still_failing(inp)) if self.vetoed else ""
         if reason and not self.vetoed:
@@ -114,6 +116,7 @@ class SupervisorCore:
             veto_reason=self.veto_reason,
             hold_reason=self.holds.cause() if self.lifecycle == Lifecycle.HOLD else "",
             holds=len(self.holds.done) + self.holds.active,
+            basis_seq=min(self._last_state_seq, self._last_tel_seq),  # how old, in robot ticks
         )
         self._history[k % HISTORY] = self.p_plus
         self._history_seq[k % HISTORY] = k

@@ -22,6 +22,21 @@ def age(arrival: Arrival | None, now: float) -> float:
     return math.inf if arrival is None else now - arrival.t
 
 
+def telemetry_age(tel: Arrival | None, states: Mailbox, now: float, dt: float) -> float:
+    """Seconds since the state the newest telemetry answers arrived here, or since the telemetry did
+    if that is longer: a controller that falls behind sends telemetry on time but about old ticks
+    (docs/architecture.md, "Content age"). A state this mailbox no longer holds (or lost on its way
+    here) is dated from the newest one, one dt a tick before it."""
+    if tel is None:
+        return math.inf
+    answered = states.get(tel.msg.seq)
+    if answered is not None:
+        return now - min(tel.t, answered.t)
+    newest = states.newest()
+    behind = newest.msg.seq - tel.msg.seq if newest is not None else 0
+    return max(now - tel.t, now - newest.t + behind * dt) if behind > 0 else now - tel.t
+
+
 class SupervisorShell:
     """Steps the core on telemetry (lockstep) or every 2 ms (realtime); publishes limits and vetoes."""
 
@@ -115,7 +130,8 @@ class SupervisorShell:
             pacer.tick()
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
-            ages = {"heartbeat": now - last, "state": age(state, now), "telemetry": age(tel, now)}
+            ages = {"heartbeat": now - last, "state": age(state, now),
+                    "telemetry": telemetry_age(tel, self.states, now, self.cfg.robot.dt_s)}  # fmt: skip
             last = now
             stale = frozenset(name for name, a in ages.items() if a > limit_s)
             fresh_tel = tel.msg if tel is not None and tel.msg.seq > handled else None

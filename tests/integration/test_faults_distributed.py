@@ -7,7 +7,15 @@ import time
 import numpy as np
 import pytest
 
-from tests.integration.realtime import STOPPED, first_stopped_after, newest, speed, story, wait_until
+from tests.integration.realtime import (
+    STOPPED,
+    first_stopped_after,
+    holds_after,
+    newest,
+    speed,
+    story,
+    wait_until,
+)
 from upaa.common import faults
 from upaa.common.config import load_config
 from upaa.common.wire import codec
@@ -179,9 +187,42 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     assert max(speed(states[k]) for k in states if k >= k1) <= catch_up_bound(sets, c)
 
 
+SLOW_FOR_S = 0.2  # controller.slow clears after this: its answers then lag about 100 ms
+
+
+def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_the_push_goes_on():
+    """controller.slow@2+0.2: each answer takes 3 ms, so telemetry and speedj keep arriving every 3 ms,
+    but about ticks 1 ms older each time. Nothing falls silent; the supervisor holds on the telemetry's
+    content age (docs/architecture.md, "Content age"), the arm stops, and once the controller has caught
+    up the system re-arms by itself and the push completes with no veto."""
+    sets = [*BASE, "task.distance=0.4"]
+    c = load_config(
+        overrides=[*sets, f'scenario.faults=["controller.slow@2+{SLOW_FOR_S}"]'], controller="upaa"
+    )
+    with System(c, "realtime") as system:
+        result = system.result(system.wait_for_end())
+        states = system.collector.state.copy()
+        holds = holds_after(system, -1)
+        system.check_alive()
+    assert not result.summary["vetoed"], result.summary
+    assert holds and {cause for _, cause in holds} == {"telemetry"}, holds
+    # the answers pass 20 ms of lag 20 states into the window (40 ms); then 25 ticks to stop
+    k0, k1 = round(2.0 / DT), round((2.0 + SLOW_FOR_S) / DT)
+    before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
+    stopped = [speed(states[k]) for k in range(k0 + 75, k1 + 40) if k in states]
+    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
+    # re-armed from rest, bumpless: no catch-up at all (without the content age the watchdog stopped the
+    # arm with no hold, the controller re-anchored, and the arm reached 0.2 m/s after; docs/faults.md)
+    assert max(speed(states[k]) for k in states if k >= k1) <= own_top_speed(sets)
+
+
 def catch_up_bound(sets: list[str], c) -> float:
     """The TCP speed a push may reach after lost commands: its own top speed without the fault, in
     process, plus the re-anchored catch-up, ik_pos_gain x max_track_err_m (docs/architecture.md)."""
+    return own_top_speed(sets) + c.controller.ik_pos_gain * c.controller.max_track_err_m
+
+
+def own_top_speed(sets: list[str]) -> float:
+    """The TCP's top speed in the same push without a fault, in process [m/s]."""
     plain = run_inprocess(load_config(overrides=sets, controller="upaa")).series["tcp_speed"]
-    own_top_m_s = float(np.linalg.norm(plain, axis=1).max())
-    return own_top_m_s + c.controller.ik_pos_gain * c.controller.max_track_err_m
+    return float(np.linalg.norm(plain, axis=1).max())

@@ -57,8 +57,9 @@ def ur_robot(cfg) -> tuple[Robot, FakeControl, FakeReceive]:
     return Robot(adapter, N_JOINTS, None, False, adapter.close), control, receive
 
 
-def limits(seq: int, lifecycle: Lifecycle) -> Arrival:
-    return Arrival(Limits(seq, np.full(3, 10.0), 1.0, 1.0, 5.0, lifecycle), time.monotonic(), "sup")
+def limits(seq: int, lifecycle: Lifecycle, basis_seq: int = -1, t: float | None = None) -> Arrival:
+    lim = Limits(seq, np.full(3, 10.0), 1.0, 1.0, 5.0, lifecycle, basis_seq=basis_seq)
+    return Arrival(lim, time.monotonic() if t is None else t, "sup")
 
 
 def speedj(seq: int) -> Arrival:
@@ -71,8 +72,8 @@ def drive(shell: RobotShell, lifecycle: Lifecycle, seconds: float, until=lambda:
     not schedule the shell's thread)."""
     t_min, t_max, k = time.monotonic() + seconds, time.monotonic() + 10.0, 0
     while time.monotonic() < t_min or (not until() and time.monotonic() < t_max):
-        shell.limits.put(k, limits(k, lifecycle))
         seq = shell.core.seq
+        shell.limits.put(k, limits(k, lifecycle, basis_seq=seq))  # judging the newest state
         shell.speedj.put(seq, speedj(seq))
         k += 1
         time.sleep(0.004)
@@ -238,5 +239,28 @@ def test_a_late_speedj_is_timed_when_it_comes_and_a_lost_one_never() -> None:
         shell.speedj.put(99, Arrival(SpeedJ(99, np.zeros(3), 20.0, 0.0), t0 + 1.0, "other"))
         shell.record_latency(4)
         assert shell.latency.recorded_seq == 4
+    finally:
+        node.close()
+
+
+def test_realtime_limits_about_an_old_tick_do_not_enable_motion_however_fresh_they_arrive() -> None:
+    """A backlog delivers old limits on time: the robot moves only on limits that arrived within
+    heartbeat_timeout_ms and judged a tick less than watchdog_ms (10 ticks) before its own."""
+    cfg = load_config(overrides=['robot.env="pointmass"'])
+    node = FakeNode(cfg)
+    shell = RobotShell(node, make_robot(cfg))
+    try:
+        now, k = time.monotonic(), 500
+        run = Lifecycle.RUNNING
+        assert shell.gate(limits(40, run, basis_seq=k - 9), now, k) == (True, False)  # the control
+        assert shell.gate(limits(41, run, basis_seq=k - 10), now, k) == (False, False)
+        assert shell.gate(limits(42, run, basis_seq=-1), now, k) == (False, False)  # judged nothing
+        assert shell.counter_metrics()["robot_stale_limits"] == 2.0
+        late = limits(43, run, basis_seq=k, t=now - 0.021)  # judged tick k, but arrived 21 ms ago
+        assert shell.gate(late, now, k) == (False, False)
+        assert shell.gate(limits(44, Lifecycle.HOLD, basis_seq=k), now, k) == (False, False)
+        assert shell.counter_metrics()["robot_stale_limits"] == 2.0  # stale by content only
+        lockstep = RobotShell(FakeNode(cfg, mode="lockstep"), make_robot(cfg))
+        assert lockstep.gate(limits(k, run, basis_seq=-1, t=now - 1.0), now, k) == (True, False)
     finally:
         node.close()

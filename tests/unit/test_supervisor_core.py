@@ -22,7 +22,9 @@ from upaa.common.wire.messages import (
     RobotState,
     Telemetry,
 )
+from upaa.services.shell.node import Arrival, Mailbox
 from upaa.services.supervisor.core import HISTORY, SupervisorCore, SupervisorInputs
+from upaa.services.supervisor.service import telemetry_age
 
 CFG = load_config()
 S, C, DT = CFG.supervisor, CFG.controller, CFG.robot.dt_s
@@ -455,3 +457,30 @@ def test_a_lost_estimator_holds_p_plus_for_estimator_hold_s_then_decays_to_p_plu
     assert run.sup.estimator_fallback()
     lim = run.step(p_plus=1.5)  # the estimator is back: its value at once
     assert lim.p_plus_w.tolist() == [1.5] * 3 and not run.sup.estimator_fallback()
+
+
+# -- content age -------------------------------------------------------------------------------------
+
+
+def test_limits_cite_the_older_of_the_newest_state_and_telemetry_they_judged():
+    sup = SupervisorCore(CFG)
+    assert sup.step(0, SupervisorInputs(None, None, None)).basis_seq == -1  # nothing judged yet
+    st = lambda seq: replace(state(), seq=seq)  # noqa: E731
+    assert sup.step(1, SupervisorInputs(None, st(7), None)).basis_seq == -1  # no telemetry yet
+    assert sup.step(2, SupervisorInputs(telemetry(6, -1, 0.0), st(8), None)).basis_seq == 6
+    assert sup.step(3, SupervisorInputs(telemetry(8, -1, 0.0), None, None)).basis_seq == 8
+    assert sup.step(4, SupervisorInputs(telemetry(9, -1, 0.0), None, None)).basis_seq == 8  # state 8
+
+
+def test_telemetry_about_an_old_tick_is_as_old_as_that_tick_however_fresh_it_arrives():
+    """A controller that falls behind sends telemetry on time about old states: its age is the age of
+    the state it answers here (docs/architecture.md, "Content age")."""
+    states, now = Mailbox(), 100.0
+    for k in range(300):  # state(k) arrived here at 100 - (299 - k) * 2 ms
+        states.put(k, Arrival(replace(state(), seq=k), now - (299 - k) * DT, "robot"))
+    tel = lambda seq, t=now: Arrival(telemetry(seq, -1, 0.0), t, "controller")  # noqa: E731
+    assert telemetry_age(tel(299), states, now, DT) == pytest.approx(0.0)  # the control: about the newest
+    assert telemetry_age(tel(289), states, now, DT) == pytest.approx(0.020)  # 10 ticks behind: 20 ms
+    assert telemetry_age(tel(299, now - 0.030), states, now, DT) == pytest.approx(0.030)  # silent 30 ms
+    assert telemetry_age(tel(10), states, now, DT) == pytest.approx(0.578)  # no longer kept: by seq
+    assert telemetry_age(None, states, now, DT) == math.inf
