@@ -13,7 +13,7 @@ from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore, ControllerOutput
 from upaa.services.controller.ft_source import HeldWrench, make_ft_source
-from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, Server, run_service
 from upaa.services.shell.params import ParamShell
 from upaa.services.shell.realtime import GcPacer, Samples
 
@@ -34,12 +34,13 @@ class ControllerShell:
         self.states, self.limits = Mailbox(), Mailbox()
         self.inline = node.mode == "realtime"
         k = node.keys
-        node.subscribe(k.state, RobotState, self.states, n=self.core.kin.n,
-                       on_arrival=self.on_state if self.inline else None)  # fmt: skip
-        node.subscribe(k.limits, Limits, self.limits, m=M_AXES)
         self.put_speedj = node.publisher(k.speedj)
         self.put_telemetry = node.publisher(k.telemetry)
         self.replies = Replies(self.publish)  # a re-sent state(k) gets the same answer
+        self.server = Server(node, self.states, self.handle, self.replies.resend)  # lockstep
+        node.subscribe(k.state, RobotState, self.states, n=self.core.kin.n,
+                       on_arrival=self.on_state if self.inline else self.server.offer)  # fmt: skip
+        node.subscribe(k.limits, Limits, self.limits, m=M_AXES)
         self.first = initial_limits(self.cfg)  # limits(-1), as the in-process runner has it
         self.fault_slow = faults.schedule(self.cfg.scenario.faults, "controller.slow")
         self.stale_s = self.cfg.supervisor.heartbeat_timeout_ms * 1e-3
@@ -131,7 +132,7 @@ class ControllerShell:
         self.open_ft()
         self.pacer = GcPacer()
         if not self.inline:
-            serve(self.node, self.states, self.handle, self.replies.resend, every=True)
+            self.server.run()
             return
         self.ready.set()
         while not self.node.stop.wait(0.2):

@@ -7,7 +7,7 @@ import threading
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import PPlus, Telemetry
 from upaa.services.estimator.core import EstimatorCore
-from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.node import Arrival, Mailbox, Node, Replies, Server, run_service
 from upaa.services.shell.params import ParamShell
 
 
@@ -15,7 +15,7 @@ class EstimatorShell:
     """Answers each telemetry(k) with p_plus(k); a repeated telemetry(k) gets the same answer again.
 
     realtime: in Zenoh's callback thread, as each telemetry arrives (no hand-off to a main thread:
-    one thread wake-up per tick instead of two). lockstep: serve(), in seq order.
+    one thread wake-up per tick instead of two). lockstep: a Server, in seq order, in the callback too.
     """
 
     def __init__(self, node: Node) -> None:
@@ -24,9 +24,10 @@ class EstimatorShell:
         self.telemetry = Mailbox()
         self.inline = node.mode == "realtime"
         self.lock, self.ready, self.last = threading.Lock(), False, -1
-        node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES,
-                       on_arrival=self.on_telemetry if self.inline else None)  # fmt: skip
         self.replies = Replies(node.publisher(node.keys.p_plus))
+        self.server = Server(node, self.telemetry, self.handle, self.replies.resend)  # lockstep
+        node.subscribe(node.keys.telemetry, Telemetry, self.telemetry, m=M_AXES,
+                       on_arrival=self.on_telemetry if self.inline else self.server.offer)  # fmt: skip
         self.params = ParamShell(node, self.core.params)
 
     def handle(self, tel: Telemetry) -> None:
@@ -50,7 +51,7 @@ class EstimatorShell:
     def run(self) -> None:
         self.node.join()
         if not self.inline:
-            serve(self.node, self.telemetry, self.handle, self.replies.resend, every=True)
+            self.server.run()
             return
         with self.lock:  # what arrived while joining, in order; then the callback answers
             newest = self.telemetry.newest()

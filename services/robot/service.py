@@ -20,7 +20,7 @@ from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState, SpeedJ, Stop, Truth, Veto
 from upaa.services.robot.backends import Robot, make_robot
 from upaa.services.robot.contract import watchdog_ticks
-from upaa.services.shell.node import DEADLOCK_S, Arrival, DeadlockError, Mailbox, Node, run_service
+from upaa.services.shell.node import DEADLOCK_S, Arrival, DeadlockError, Mailbox, Node, Server, run_service
 from upaa.services.shell.realtime import Deadline, GcPacer, LatencyLog
 from upaa.services.shell.security import Credentials
 
@@ -42,7 +42,9 @@ class RobotShell:
         self.speedj, self.limits, self.stops = Mailbox(), Mailbox(), Mailbox(keep=8)
         k = node.keys
         node.subscribe(k.speedj, SpeedJ, self.speedj, n=self.robot.n_joints)
-        node.subscribe(k.limits, Limits, self.limits, m=M_AXES)
+        self.server = Server(node, self.limits, self.lockstep_tick, lambda seq: None)  # lockstep
+        node.subscribe(k.limits, Limits, self.limits, m=M_AXES,
+                       on_arrival=self.server.offer if node.mode == "lockstep" else None)  # fmt: skip
         node.subscribe(k.stop, Stop, self.stops)
         node.subscribe(k.veto, Veto, self.stops)
         self.put_state = node.publisher(k.state)
@@ -169,29 +171,36 @@ class RobotShell:
             self.latency.record_upto(min(newest.msg.seq, k), self.latency_s, PUBLISHED_KEEP)
 
     def run_lockstep(self) -> None:
-        """Advance to k+1 only holding speedj(k) and limits(k); speedj(k-1) acts over [t(k), t(k+1))."""
-        state = self.core.reset()
-        pending: SpeedJ | None = None
-        self.node.metrics_fn = lambda: {**self.latency.metrics(), **self.counter_metrics()}  # when asked
-        while not self.node.stop.is_set():
-            k = state.seq
-            self.publish(state)
-            arrival = self._wait_speedj(k, state)
-            lim = self.limits.wait_seq(k, self.node.stop)
-            self.record_latency(k)
-            enabled, veto = self.gate(lim, time.monotonic(), k)
-            state = self.core.tick(pending, enabled, veto)
-            pending = self.accept(arrival)
-            self.node.ticks = state.seq
+        """Advance to k+1 only holding speedj(k) and limits(k); speedj(k-1) acts over [t(k), t(k+1)).
 
-    def _wait_speedj(self, k: int, state: RobotState) -> Arrival:
-        """speedj(k); state(0) is re-sent until answered, since peers may still be subscribing."""
-        if k > 0:
-            return self.speedj.wait_seq(k, self.node.stop)
+        After state(0) is answered, each tick runs as limits(k) arrives, in its callback (a Server)."""
+        self.state = self.core.reset()
+        self.pending: SpeedJ | None = None
+        self.node.metrics_fn = lambda: {**self.latency.metrics(), **self.counter_metrics()}  # when asked
+        self.publish(self.state)
+        self._wait_first_answer(self.state)
+        self.server.run()
+
+    def lockstep_tick(self, limits: Limits) -> None:
+        """limits(k) and speedj(k) in, state(k+1) out."""
+        k = self.state.seq
+        if limits.seq != k:  # the Server hands limits over in seq order, one per tick
+            raise RuntimeError(f"lockstep: limits({limits.seq}) at tick {k}")
+        arrival = self.speedj.wait_seq(k, self.node.stop)
+        self.record_latency(k)
+        enabled, veto = self.gate(self.limits.get(k), time.monotonic(), k)
+        self.state = self.core.tick(self.pending, enabled, veto)
+        self.pending = self.accept(arrival)
+        self.node.ticks = self.state.seq
+        self.publish(self.state)
+
+    def _wait_first_answer(self, state: RobotState) -> None:
+        """speedj(0); state(0) is re-sent until answered, since peers may still be subscribing."""
         deadline = time.monotonic() + DEADLOCK_S
         while True:
             try:
-                return self.speedj.wait_seq(0, self.node.stop, 0.1)
+                self.speedj.wait_seq(0, self.node.stop, 0.1)
+                return
             except DeadlockError:
                 if time.monotonic() > deadline:
                     raise

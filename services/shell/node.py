@@ -94,11 +94,6 @@ class Mailbox:
                 self._cv.wait(min(left, 0.05))
             return self._by_seq[seq]
 
-    def wait_newer(self, count: int, timeout_s: float) -> bool:
-        """Block until more than `count` messages have arrived, or timeout_s passes."""
-        with self._cv:
-            return self._cv.wait_for(lambda: self._count > count, timeout_s)
-
 
 class Node:
     """One service's session: it publishes with the project's QoS and decodes strictly.
@@ -360,35 +355,66 @@ class Replies:
             self.put(self._sent[seq])
 
 
-def serve(
-    node: Node,
-    inbox: Mailbox,
-    handle: Callable[[Any], None],
-    resend: Callable[[int], None],
-    every: bool,
-    deadlock_s: float = DEADLOCK_S,
-) -> None:
-    """Handle each new message of inbox in seq order; a repeated seq gets resend(seq).
+class Server:
+    """Lockstep: each new message of inbox handled in seq order, in the subscriber's callback thread as
+    it arrives, with no hand-off to the service's own thread; a repeated seq gets resend(seq).
 
-    every=False handles only the newest (a realtime controller never answers a stale state).
-    In lockstep, silence longer than deadlock_s after the first message is a DeadlockError.
+    Every subscription has its own callback thread, so a handler that waits for another key's message
+    (limits(k-1), state(k), p_plus(k-1)) never holds up that message. The service's thread starts it,
+    takes what arrived before it was ready, and watches for a failure or a deadlock: silence longer
+    than deadlock_s after the first message is a DeadlockError.
     """
-    last, seen, idle_since = -1, 0, time.monotonic()
-    while not node.stop.is_set():
-        if not inbox.wait_newer(seen, 0.1):
-            if node.mode == "lockstep" and last >= 0 and time.monotonic() - idle_since > deadlock_s:
-                raise DeadlockError(f"{node.service}: nothing after seq {last} for {deadlock_s:.0f} s")
-            continue
-        seen, idle_since = inbox.count, time.monotonic()
-        newest = inbox.newest().msg.seq
-        if newest <= last:
-            resend(newest)
-            continue
-        for seq in range(last + 1, newest + 1) if every else (newest,):
-            arrival = inbox.get(seq)
+
+    def __init__(self, node: Node, inbox: Mailbox, handle: Callable[[Any], None],
+                 resend: Callable[[int], None], deadlock_s: float = DEADLOCK_S) -> None:  # fmt: skip
+        self.node, self.inbox, self.handle, self.resend = node, inbox, handle, resend
+        self.deadlock_s = deadlock_s
+        self._lock = threading.Lock()
+        self._ready = False
+        self._last, self._seen = -1, 0
+        self._since = time.monotonic()  # when the newest message was taken
+        self._failed: list[BaseException] = []
+
+    def offer(self, arrival: Arrival | None = None, wait: bool = True) -> None:
+        """Handle whatever is new (the on_arrival callback); nothing before run() or once stopping."""
+        if not self._ready or self.node.stop.is_set() or not self._lock.acquire(blocking=wait):
+            return
+        try:
+            self._pump()
+        except BaseException as exc:  # re-raised by run(), in the service's thread
+            self._failed.append(exc)
+            self.node.stop.set()
+        finally:
+            self._lock.release()
+
+    def _pump(self) -> None:
+        count = self.inbox.count
+        if count == self._seen:
+            return
+        self._seen, self._since = count, time.monotonic()
+        newest = self.inbox.newest().msg.seq
+        if newest <= self._last:
+            self.resend(newest)
+            return
+        for seq in range(self._last + 1, newest + 1):
+            arrival = self.inbox.get(seq)
             if arrival is not None:
-                handle(arrival.msg)
-        last = newest
+                self.handle(arrival.msg)
+        self._last = newest
+
+    def run(self) -> None:
+        self._ready = True
+        self.offer()
+        while not self.node.stop.wait(0.1):
+            self.offer(wait=False)  # what came before it was ready; a handler in flight is left alone
+            if self._last >= 0 and time.monotonic() - self._since > self.deadlock_s:
+                raise DeadlockError(
+                    f"{self.node.service}: nothing after seq {self._last} for {self.deadlock_s:.0f} s"
+                )
+        with self._lock:  # a tick in flight finishes before the session closes
+            pass
+        if self._failed:
+            raise self._failed[0]
 
 
 def run_service(node: Node, body: Callable[[], None]) -> int:

@@ -8,7 +8,7 @@ import time
 
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Kill, Lifecycle, PPlus, Reset, RobotState, Telemetry, Veto
-from upaa.services.shell.node import Arrival, DeadlockError, Mailbox, Node, Replies, run_service, serve
+from upaa.services.shell.node import Arrival, DeadlockError, Mailbox, Node, Replies, Server, run_service
 from upaa.services.shell.params import ParamShell
 from upaa.services.shell.realtime import Deadline, GcPacer
 from upaa.services.supervisor.core import SupervisorCore, SupervisorInputs
@@ -46,12 +46,15 @@ class SupervisorShell:
         self.telemetry, self.states, self.p_plus = Mailbox(), Mailbox(), Mailbox()
         self.kills, self.resets = Mailbox(keep=8), Mailbox(keep=8)
         k = node.keys
-        node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES)
+        self.limits = Replies(node.publisher(k.limits))
+        self.server = Server(node, self.telemetry, self.lockstep_step, self.limits.resend)  # lockstep
+        lockstep = node.mode == "lockstep"
+        node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES,
+                       on_arrival=self.server.offer if lockstep else None)  # fmt: skip
         node.subscribe(k.state, RobotState, self.states)
         node.subscribe(k.p_plus, PPlus, self.p_plus, m=M_AXES)
         node.subscribe(k.kill, Kill, self.kills, seq_of=lambda m: 0)
         node.subscribe(k.reset, Reset, self.resets, seq_of=lambda m: 0)
-        self.limits = Replies(node.publisher(k.limits))
         self.put_veto = node.publisher(k.veto)
         self.params = ParamShell(node, self.core.params)
         self.kills_seen = self.resets_seen = 0
@@ -152,7 +155,7 @@ class SupervisorShell:
         if self.node.mode == "realtime":
             self.run_realtime()
         else:
-            serve(self.node, self.telemetry, self.lockstep_step, self.limits.resend, every=True)
+            self.server.run()
 
 
 def run(node: Node) -> int:
