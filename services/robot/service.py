@@ -123,7 +123,9 @@ class RobotShell:
         """The command, if it comes from the controller locked at arming."""
         if arrival is None:
             return None
-        if not self.controller_zid and self.node.lifecycle >= Lifecycle.ARMED:
+        if not self.controller_zid:  # before arming no sender is locked, so none is foreign yet
+            if self.node.lifecycle < Lifecycle.ARMED:
+                return None
             self.controller_zid = arrival.zid
         if arrival.zid != self.controller_zid:
             self.foreign += 1

@@ -264,3 +264,19 @@ def test_realtime_limits_about_an_old_tick_do_not_enable_motion_however_fresh_th
         assert lockstep.gate(limits(k, run, basis_seq=-1, t=now - 1.0), now, k) == (True, False)
     finally:
         node.close()
+
+
+def test_commands_before_arming_are_not_foreign_and_after_it_only_the_locked_sender_counts() -> None:
+    """Before arming the controller's answers are dropped, not counted as rejected: the status' rejected
+    count is for commands from a sender other than the one locked at arming."""
+    cfg = load_config(overrides=['robot.env="pointmass"'])
+    node = FakeNode(cfg)
+    shell = RobotShell(node, make_robot(cfg))
+    try:
+        assert shell.accept(speedj(0)) is None and shell.foreign == 0 and shell.controller_zid == ""
+        node.lifecycle = Lifecycle.ARMED
+        assert shell.accept(speedj(1)).seq == 1 and shell.controller_zid == CONTROLLER
+        other = Arrival(SpeedJ(2, np.array(QD), 20.0, 0.0), time.monotonic(), "another-zid")
+        assert shell.accept(other) is None and shell.foreign == 1 == node.extra_rejected  # the control
+    finally:
+        node.close()
