@@ -435,6 +435,7 @@ class System:
         veto = self.collector.veto()
         extra["veto_reason"] = veto.veto_reason if veto else ""
         extra["veto_tick"] = veto.seq if veto else -1
+        extra["veto_robot_tick"] = veto.basis_seq if veto else -1  # the robot tick the veto judged
         extra["vetoes"] = list(self.collector.vetoes)
         result = build_result(self.collector, end, extra)
         result.summary["vetoed"] = result.summary["vetoed"] or veto is not None

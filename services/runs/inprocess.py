@@ -118,6 +118,7 @@ def run_inprocess(
     first_veto = cores.supervisor.vetoes[0] if cores.supervisor.vetoes else (-1, "")
     summary["vetoed"] = summary["vetoed"] or first_veto[0] >= 0  # the veto tick ends the run
     summary["veto_tick"], summary["veto_reason"] = first_veto
+    summary["veto_robot_tick"] = first_veto[0]  # in process the supervisor's tick is the robot's
     summary["vetoes"] = veto_log(cores.supervisor.vetoes, cores.supervisor.reset_ticks)
     summary.update(cores.supervisor.holds.totals(cores.supervisor.now_s)._asdict())
     return RunResult(summary, data, tuple(digests or ()))

@@ -38,6 +38,7 @@ K0 = round(START_S / DT)
 FROM_START = ("ft.bias", "controller.ignore_alpha")  # a bias to tare; a tank too small from the start
 LOST_S = 0.17  # robot.lost_speedj clears after this (tests/unit/test_faults.py)
 CLEARS = {"robot.lost_speedj": f"+{LOST_S}"}
+K2 = round(2.0 / DT)  # the realtime faults begin at 2 s
 
 
 def cfg(name: str, mode_sets: tuple[str, ...] = ()):
@@ -72,6 +73,7 @@ def test_every_fault_in_lockstep(fault):
         n = len(result.digests)  # stale_limits: the collector ends one tick early (it cites a future seq)
         assert local.digests[:n] == result.digests and len(local.digests) - n <= 1
         assert local.summary["veto_tick"] == s["veto_tick"]
+        assert s["veto_robot_tick"] == s["veto_tick"] == local.summary["veto_robot_tick"]  # lockstep: k
     if fault.veto:
         k = s["veto_tick"]
         assert K0 <= k <= K0 + VETO_TICKS.get(fault.veto, 50), (k, K0)
@@ -126,6 +128,10 @@ def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
         wait_until(system, lambda: vetoes.seen, 30.0, "the veto")
         veto = vetoes.seen[0]
         assert veto.reason == fault.veto, story(system)
+        # the robot tick the veto judged: after the fault began (less a watchdog period, the most a
+        # moving robot's limits may lag its own tick), within the lockstep bound of 50 ticks after it
+        judged = system.collector.veto().basis_seq  # the summary's veto_robot_tick
+        assert K2 - 10 <= judged <= K2 + 50, (judged, K2)
         t1 = wait_until(system, lambda: first_stopped_after(system, veto.t_monotonic), 10.0, "the stop")
         assert t1 - veto.t_monotonic <= 0.100, (
             f"stopped {1e3 * (t1 - veto.t_monotonic):.1f} ms after the veto"

@@ -84,7 +84,7 @@ def test_faults_travel_in_the_configuration():
 def test_without_a_fault_the_same_push_does_not_veto():
     """The positive control of the table below: its vetoes come from the faults."""
     s = run().summary
-    assert not s["vetoed"] and s["veto_reason"] == "" and s["veto_tick"] == -1
+    assert not s["vetoed"] and s["veto_reason"] == "" and s["veto_tick"] == -1 == s["veto_robot_tick"]
     assert s["running_ticks"] > first_tick(START_S) + VETO_TICKS  # the faults below start mid-push
 
 
@@ -98,6 +98,7 @@ def test_each_vetoing_fault_latches_its_reason_and_the_tcp_stops_within_100_ms(f
     assert s["vetoed"] and s["veto_reason"] == fault.veto, s
     k0 = first_tick(START_S)
     assert k0 <= s["veto_tick"] <= k0 + VETO_TICKS, (s["veto_tick"], k0)
+    assert s["veto_robot_tick"] == s["veto_tick"]  # in process one tick counter serves both
     speed = np.linalg.norm(d["tcp_speed"], axis=1)  # row k: state(k); limits(veto_tick) act from k + 1
     assert speed[s["veto_tick"] + STOP_TICKS] < STOPPED
     assert np.all(speed[s["veto_tick"] + STOP_TICKS :] < STOPPED)  # and it stays stopped
