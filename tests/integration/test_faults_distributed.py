@@ -186,7 +186,7 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
         system.check_alive()
     assert not result.summary["vetoed"], result.summary
     assert controller is not None and controller.metrics["reanchors"] >= 1  # it re-anchored
-    k0, k1 = round(2.0 / DT), round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
+    k0, k1 = K2, round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
@@ -212,8 +212,9 @@ def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_th
         system.check_alive()
     assert not result.summary["vetoed"], result.summary
     assert holds and {cause for _, cause in holds} == {"telemetry"}, holds
-    # the answers pass 20 ms of lag 20 states into the window (40 ms); then 25 ticks to stop
-    k0, k1 = round(2.0 / DT), round((2.0 + SLOW_FOR_S) / DT)
+    # the i-th answer of the window comes about i + 3 ms after its state: past 20 ms after ~17 states
+    # (about 50 ms, 25 ticks); then 25 ticks to stop
+    k0, k1 = K2, round((2.0 + SLOW_FOR_S) / DT)
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 75, k1 + 40) if k in states]
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED

@@ -261,7 +261,10 @@ def test_realtime_limits_about_an_old_tick_do_not_enable_motion_however_fresh_th
         assert shell.gate(limits(44, Lifecycle.HOLD, basis_seq=k), now, k) == (False, False)
         assert shell.counter_metrics()["robot_stale_limits"] == 2.0  # stale by content only
         lockstep = RobotShell(FakeNode(cfg, mode="lockstep"), make_robot(cfg))
-        assert lockstep.gate(limits(k, run, basis_seq=-1, t=now - 1.0), now, k) == (True, False)
+        try:
+            assert lockstep.gate(limits(k, run, basis_seq=-1, t=now - 1.0), now, k) == (True, False)
+        finally:
+            lockstep.node.close()
     finally:
         node.close()
 
