@@ -8,8 +8,10 @@ in-process run, test_system.py), where a realtime one on a loaded host varies by
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
 Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated UR's
 "program stopped (watchdog ...)", came before the test meant it to; the push comparison also when
-the push held (a HOLD: a stale input stopped the arm, and the box then travels less than in the
-reference, 0.065 against 0.130 m after 5 holds in one CI run). Every other failure fails.
+the push held, at most PUSH_RETRIES times (a HOLD: a stale input stopped the arm and re-anchored x_d
+at the measured pose, so the box travels less than in the reference: 0.053-0.070 against 0.130 m
+after 2-5 holds). Holds come in bursts with the host's load: one CI run held on 3 attempts in a row
+(5, 8 and 3 holds), and 6 of about 20 hand pushes here held. Every other failure fails.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 1
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
 BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
+PUSH_RETRIES = 5  # 6 pushes of about 20 s each at most
 
 
 @contextlib.contextmanager
@@ -81,12 +84,12 @@ def robot_status(system: System) -> dict | None:
     return None
 
 
-def attempts(what: str, why: list[str] | None = None) -> Iterator[int]:
+def attempts(what: str, why: list[str] | None = None, retries: int = RETRIES) -> Iterator[int]:
     """Attempt numbers; each retry prints why (why[-1], a named fail-safe event; default the watchdog)."""
-    for attempt in range(1 + RETRIES):
+    for attempt in range(1 + retries):
         if attempt:
             event = why[-1] if why else "a watchdog stop"
-            print(f"\n{what}: retry {attempt} of {RETRIES} after {event} (the host stalled robot-ur)")
+            print(f"\n{what}: retry {attempt} of {retries} after {event} (the host stalled robot-ur)")
         yield attempt
 
 
@@ -94,7 +97,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
     c = cfg(*UR, *SHORT)
     why: list[str] = []
     with ur_ports():
-        for attempt in attempts("push", why):
+        for attempt in attempts("push", why, PUSH_RETRIES):
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     end = system.wait_for_end()
@@ -104,9 +107,10 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> 
                 child.stop()
                 holds = max(ur["holds"], status["holds"] if status else 0)  # the supervisor's, robot-ur's
                 why.append("a watchdog stop" if watchdog_stops(child) else f"{holds:.0f} HOLD(s)")
-                if (watchdog_stops(child) or holds) and attempt < RETRIES:
+                if (watchdog_stops(child) or holds) and attempt < PUSH_RETRIES:
                     continue
                 assert not watchdog_stops(child), child.output()[-3000:]
+                assert not holds, f"the push held on each of {len(why)} attempts: {why}"
                 assert status is not None, child.output()[-3000:]
                 travel = box_travel_at(child, t_end)
                 break
