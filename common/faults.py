@@ -47,6 +47,10 @@ CATALOGUE: tuple[Fault, ...] = (
     Fault("robot.lost_speedj", "robot",
           "drops every speedj, as a link whose commands all come stale: the watchdog stops the arm",
           "no veto: the controller re-anchors where the arm stopped; the push goes on when it clears", ""),
+    Fault("supervisor.stale_state", "supervisor",
+          "judges state(k) stale, as when a host stall delays it (its age: the time since the window began)",
+          "no veto: a HOLD (state), the arm stops, and the run re-arms by itself when it clears; "
+          "longer than hold_max_ms it latches stale_state", ""),
     Fault("estimator.out_of_range", "estimator", f"publishes p_plus = {OUT_OF_RANGE_FACTOR:g} p_max",
           "no veto: the supervisor clamps p_plus to p_max", ""),
     Fault("estimator.silent", "estimator", "stops publishing",
@@ -102,10 +106,14 @@ class Schedule:
         self.windows = tuple(windows)
 
     def active(self, t_s: float) -> bool:
-        for w in self.windows:  # noqa: SIM110 - any() would build a generator each tick
+        return self.since(t_s) is not None
+
+    def since(self, t_s: float) -> float | None:
+        """Seconds since the window that covers t_s began, None when none does."""
+        for w in self.windows:
             if w.covers(t_s):
-                return True
-        return False
+                return t_s - w.start_s
+        return None
 
 
 def schedule(specs: Sequence[str], name: str) -> Schedule | None:
@@ -118,6 +126,11 @@ def schedule(specs: Sequence[str], name: str) -> Schedule | None:
 def active(sched: Schedule | None, t_s: float) -> bool:
     """Whether a core's fault is active at tick time t_s (False at no cost when it is not configured)."""
     return sched is not None and sched.active(t_s)
+
+
+def since(sched: Schedule | None, t_s: float) -> float | None:
+    """Seconds since a core's fault became active at tick time t_s; None when it is not active."""
+    return None if sched is None else sched.since(t_s)
 
 
 def table() -> str:

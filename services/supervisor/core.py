@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import tank
 from upaa.common.law.power_bound import clip  # np.clip on a float, bit for bit
@@ -73,6 +74,7 @@ class SupervisorCore:
         self.now_s = 0.0
         self._ft_stale_since_s: float | None = None  # when telemetry began to report a silent F/T source
         self.params = LiveParams(cfg, "supervisor")  # p_min, p_max and the limits, at tick boundaries
+        self.fault_stale_state = faults.schedule(cfg.scenario.faults, "supervisor.stale_state")
 
     @property
     def vetoed(self) -> bool:
@@ -131,6 +133,9 @@ class SupervisorCore:
         if self.vetoed or self.lifecycle not in (Lifecycle.RUNNING, Lifecycle.HOLD):
             return ""
         cause, age_ms = self._stale_input(inp)
+        stalled_s = faults.since(self.fault_stale_state, k * self.dt)
+        if not cause and stalled_s is not None:  # supervisor.stale_state: silent since the window began
+            cause, age_ms = "state", 1e3 * stalled_s + self.cfg.supervisor.heartbeat_timeout_ms
         verdict = self.holds.step(k, cause, age_ms, self.now_s)
         if verdict is Verdict.LATCH:
             return "stale_" + cause

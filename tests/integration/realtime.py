@@ -7,6 +7,7 @@ run re-arms by itself); a latched stale_* veto is a failure, never retried.
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,16 +82,54 @@ def pushing(system: System) -> bool:
     return bool(system.collector.state) and speed(newest(system)[0]) > 0.03
 
 
+class HoldSpan(NamedTuple):
+    """One HOLD in the limits: its first supervisor tick and cause, and the robot ticks it judged."""
+
+    tick: int
+    cause: str
+    first_basis: int
+    last_basis: int
+
+
+def hold_spans(system: System) -> list[HoldSpan]:
+    """Every HOLD in the collected limits, in order."""
+    limits, spans, previous = system.collector.limits.copy(), [], None
+    for k in sorted(limits):
+        lim = limits[k]
+        if lim.lifecycle == Lifecycle.HOLD:
+            if previous is None or previous.lifecycle != Lifecycle.HOLD:
+                spans.append(HoldSpan(k, lim.hold_reason, lim.basis_seq, lim.basis_seq))
+            spans[-1] = spans[-1]._replace(last_basis=lim.basis_seq)
+        previous = lim
+    return spans
+
+
 def holds_after(system: System, seq: int) -> list[tuple[int, str]]:
     """(first supervisor tick, cause) of every HOLD in the limits after supervisor tick seq."""
-    limits = system.collector.limits.copy()
-    out, previous = [], None
-    for k in sorted(k for k in limits if k > seq):
-        lim = limits[k]
-        if lim.lifecycle == Lifecycle.HOLD and (previous is None or previous.lifecycle != Lifecycle.HOLD):
-            out.append((k, lim.hold_reason))
-        previous = lim
-    return out
+    return [(h.tick, h.cause) for h in hold_spans(system) if h.tick > seq]
+
+
+def replayed_holds(system: System, end: int, physics_clock: bool = False) -> list[str]:
+    """supervisor.stale_state windows that replay the run's holds before robot tick end: each from the
+    robot tick its first HOLD judged (basis_seq), as long as the hold less the fresh ticks it took to
+    re-arm (the resume_ticks-th fresh tick re-arms; at least one tick stale). Half a tick early, so
+    that float rounding of the window's bounds never moves a tick.
+
+    The times are robot ticks x dt, the stand-in's physics clock; physics_clock: the states' own
+    timestamps since state(0) instead (a UR's clock, which runs on while robot-ur's ticks fall behind)."""
+    dt, resume = system.cfg.robot.dt_s, system.cfg.supervisor.resume_ticks
+    states = system.collector.state
+    k0 = min(states) if physics_clock else 0  # state(0), unless the collector joined after it
+    t0 = states[k0].timestamp - k0 * dt if physics_clock else 0.0
+    at = (lambda k: states[k].timestamp - t0) if physics_clock else (lambda k: k * dt)  # noqa: E731
+    return [f"supervisor.stale_state@{at(h.first_basis) - 0.5 * dt:.4f}"
+            f"+{max(dt, at(h.last_basis) - at(h.first_basis) + (2 - resume) * dt):.4f}"
+            for h in hold_spans(system) if h.first_basis < end]  # fmt: skip
+
+
+def faults_set(specs: list[str]) -> str:
+    """The --set override that configures these faults."""
+    return "scenario.faults=[" + ", ".join(f'"{spec}"' for spec in specs) + "]"
 
 
 def story(system: System) -> str:

@@ -37,7 +37,8 @@ EXTRA = {"controller.ignore_alpha": ["tank.initial_j=1.0"], "ft.silent": ['ft.so
 K0 = round(START_S / DT)
 FROM_START = ("ft.bias", "controller.ignore_alpha")  # a bias to tare; a tank too small from the start
 LOST_S = 0.17  # robot.lost_speedj clears after this (tests/unit/test_faults.py)
-CLEARS = {"robot.lost_speedj": f"+{LOST_S}"}
+STALL_S = 0.1  # supervisor.stale_state clears after this: one HOLD, well under hold_max_ms
+CLEARS = {"robot.lost_speedj": f"+{LOST_S}", "supervisor.stale_state": f"+{STALL_S}"}
 K2 = round(2.0 / DT)  # the realtime faults begin at 2 s
 
 
@@ -99,6 +100,11 @@ def check_no_veto_outcome(name: str, c, result) -> None:
         k1 = K0 + round(LOST_S / DT)
         assert speed[K0 + 25 : k1].max() < STOPPED
         assert speed[k1:].max() <= catch_up_bound(BASE, c)
+    elif name == "supervisor.stale_state":  # one HOLD: stopped over it; the push goes on after it re-arms
+        speed = np.linalg.norm(d["tcp_speed"], axis=1)
+        rearmed = K0 + round(STALL_S / DT) + c.supervisor.resume_ticks  # the fixed stop takes 2 ticks here
+        assert result.summary["holds"] == 1 and speed[K0 + 10 : rearmed - 1].max() < STOPPED
+        assert speed[rearmed + 50 :].max() > 10 * STOPPED
     elif name == "ft.bias":  # tared out: w_ext as without the bias (the unit test bounds it by the noise)
         plain = run_inprocess(load_config(overrides=BASE, controller="upaa")).series
         assert np.mean(d["force"][:, :3] - plain["force"][:, :3]) == pytest.approx(faults.FT_BIAS_N)

@@ -13,9 +13,11 @@ from tests.integration.realtime import (
     POINTMASS,
     STOPPED,
     cfg,
+    faults_set,
     first_stopped_after,
     moving_system,
     newest,
+    replayed_holds,
     speed,
     wait_until,
 )
@@ -42,12 +44,20 @@ def test_lockstep_run_equals_the_inprocess_run(env):
 
 
 def test_realtime_run_completes_and_reports_its_deadline_misses():
-    c = cfg(*POINTMASS, "task.distance=0.3")
-    s = run_distributed(c, "realtime").summary
-    local = run_inprocess(c).summary
+    sets = (*POINTMASS, "task.distance=0.3")
+    with System(cfg(*sets), "realtime") as system:
+        end = system.wait_for_end()
+        s = system.result(end).summary
+        held = replayed_holds(system, end)
     assert not s["vetoed"] and s["veto_reason"] == "", s  # holds are allowed; a latched veto never
-    # late commands are applied late, so the realtime push differs a little from the lockstep one
-    assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03)
+    # A hold re-anchors x_d, which shortens the push: the in-process reference has the same holds
+    # (supervisor.stale_state, docs/faults.md). Late commands are applied late, so the realtime push
+    # differs a little from it.
+    local = run_inprocess(cfg(*sets, faults_set(held))).summary
+    assert local["holds"] == len(held) and not local["vetoed"], (held, local)
+    travel = (s["box_travel_m"], local["box_travel_m"])
+    print(f"box travel realtime {travel[0]:.4f} m, in process {travel[1]:.4f} m; holds {held}")
+    assert s["box_travel_m"] == pytest.approx(local["box_travel_m"], abs=0.03), held
     assert 0.0 <= s["deadline_miss_ratio"] <= 1.0 and s["startup_missed_ticks"] >= 0
     assert s["holds"] >= 0 and s["hold_time_s"] >= 0.0 and s["longest_hold_ms"] >= 0.0
     assert set(s["cpu_percent"]) == {"router", "robot", "controller", "supervisor", "estimator", "recorder"}

@@ -6,12 +6,15 @@ the same push through the Zenoh stand-in in lockstep: that one is deterministic 
 in-process run, test_system.py), where a realtime one on a loaded host varies by its HOLDs.
 
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
-Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated UR's
-"program stopped (watchdog ...)", came before the test meant it to; the push comparison also when
-the push held, at most PUSH_RETRIES times (a HOLD: a stale input stopped the arm and re-anchored x_d
-at the measured pose, so the box travels less than in the reference: 0.053-0.070 against 0.130 m
-after 2-5 holds). Holds come in bursts with the host's load: one CI run held on 3 attempts in a row
-(5, 8 and 3 holds), and 6 of about 20 hand pushes here held. Every other failure fails.
+Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
+event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to.
+
+A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
+re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
+after 1-5 holds. So the lockstep reference replays the realtime run's holds with the
+supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
+(docs/faults.md). When the holds leave less than MIN_TRAVEL_M of push, the two cannot be told apart
+and the push is retried, the other named event. Every other failure fails.
 """
 
 from __future__ import annotations
@@ -27,7 +30,15 @@ from pathlib import Path
 import pytest
 
 from tests.integration import procs
-from tests.integration.realtime import cfg, first_stopped_after, newest, speed, wait_until
+from tests.integration.realtime import (
+    cfg,
+    faults_set,
+    first_stopped_after,
+    newest,
+    replayed_holds,
+    speed,
+    wait_until,
+)
 from tests.integration.ur_ports_lock import STOPPED_LINE, ur_ports
 from upaa.common.config import Config, dump_toml
 from upaa.services.runs.distributed import System, run_distributed
@@ -41,7 +52,8 @@ SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 1
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
 BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
-PUSH_RETRIES = 5  # 6 pushes of about 20 s each at most
+PUSH_RETRIES = 3
+MIN_TRAVEL_M = 0.04  # a push shorter than this (many holds) cannot tell the two paths apart: retried
 
 
 @contextlib.contextmanager
@@ -84,51 +96,55 @@ def robot_status(system: System) -> dict | None:
     return None
 
 
-def attempts(what: str, why: list[str] | None = None, retries: int = RETRIES) -> Iterator[int]:
-    """Attempt numbers; each retry prints why (why[-1], a named fail-safe event; default the watchdog)."""
-    for attempt in range(1 + retries):
+def attempts(what: str) -> Iterator[int]:
+    """Attempt numbers; each retry, after the simulated UR's watchdog stopped it, is printed."""
+    for attempt in range(1 + RETRIES):
         if attempt:
-            event = why[-1] if why else "a watchdog stop"
-            print(f"\n{what}: retry {attempt} of {retries} after {event} (the host stalled robot-ur)")
+            print(f"\n{what}: retry {attempt} of {RETRIES} after a watchdog stop (the host stalled robot-ur)")
         yield attempt
 
 
-def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in(tmp_path: Path) -> None:
+def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds(tmp_path: Path) -> None:
     c = cfg(*UR, *SHORT)
-    why: list[str] = []
     with ur_ports():
-        for attempt in attempts("push", why, PUSH_RETRIES):
+        for attempt in range(1 + PUSH_RETRIES):
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     end = system.wait_for_end()
                     ur = system.result(end).summary
                     t_end = system.collector.state[end].timestamp  # the simulated UR's clock
                     status = robot_status(system)
+                    held = replayed_holds(system, end, physics_clock=True)
                 child.stop()
-                holds = max(ur["holds"], status["holds"] if status else 0)  # the supervisor's, robot-ur's
-                why.append("a watchdog stop" if watchdog_stops(child) else f"{holds:.0f} HOLD(s)")
-                if (watchdog_stops(child) or holds) and attempt < PUSH_RETRIES:
-                    continue
-                assert not watchdog_stops(child), child.output()[-3000:]
-                assert not holds, f"the push held on each of {len(why)} attempts: {why}"
-                assert status is not None, child.output()[-3000:]
-                travel = box_travel_at(child, t_end)
+            why = "a watchdog stop" if watchdog_stops(child) else ""
+            if not why:
+                replay = cfg('robot.env="mujoco"', *SHORT, faults_set(held))
+                zenoh = run_distributed(replay, "lockstep").summary
+                why = f"{len(held)} HOLDs left {zenoh['box_travel_m']:.3f} m of push" if held else ""
+                why = why if zenoh["box_travel_m"] < MIN_TRAVEL_M else ""
+            if not why or attempt == PUSH_RETRIES:
                 break
+            print(f"\npush: retry {attempt + 1} of {PUSH_RETRIES} after {why} (the host stalled robot-ur)")
+    assert not watchdog_stops(child), child.output()[-3000:]
+    assert status is not None, child.output()[-3000:]
+    travel = box_travel_at(child, t_end)
     print(
         f"\nur_rtde: box travel {travel:.4f} m, median |eps| {ur['median_abs_eps']:.4f} m, holds "
-        f"{ur['holds']}, deadline misses {ur['deadline_miss_ratio']:.3f}, attempts {len(why)}; "
-        f"robot-ur {status}"
+        f"{ur['holds']} {held}, deadline misses {ur['deadline_miss_ratio']:.3f}, attempts {attempt + 1}; "
+        f"robot-ur {status}\nZenoh: box travel {zenoh['box_travel_m']:.4f} m, median |eps| "
+        f"{zenoh['median_abs_eps']:.4f} m"
     )
-    zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT), "lockstep").summary
-    print(f"Zenoh: box travel {zenoh['box_travel_m']:.4f} m, median |eps| {zenoh['median_abs_eps']:.4f} m")
-    assert not ur["vetoed"] and not zenoh["vetoed"], (ur["veto_reason"], zenoh["veto_reason"])
-    assert zenoh["box_travel_m"] > 0.1  # the positive control: the reference push moves the box
+    assert not ur["vetoed"], ur["veto_reason"]  # a hold may come, a latched veto never
+    assert not zenoh["vetoed"] and zenoh["holds"] == len(held), zenoh  # each hold replayed as one
+    assert zenoh["box_travel_m"] >= MIN_TRAVEL_M, why  # the positive control: the reference moves the box
     # In realtime, commands land a tick late or early by the host's load, and the ur_rtde path has one
     # more hop (RTDE registers, one 2 ms controller cycle); test_system.py holds a realtime Zenoh push to
-    # 0.03 m of lockstep, and so is this one (measured here: 2 mm; the box log's 50 ms adds 5 mm at most).
+    # 0.03 m of lockstep, and so is this one. Measured here: 1-2 mm with no hold; 1-8 mm with 1-3
+    # replayed holds (their windows by the UR's clock, whole ticks); the box log's 50 ms adds 5 mm at most.
     assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.03)
     # |eps| (eq. (5), m/s) follows the measured speed and wrench, which a command a cycle late changes
-    # by a few percent at most: the medians agree to 10 % (measured here: 0.1 %).
+    # by a few percent at most: the medians agree to 10 % (measured here: 0.1 % with no hold, 0.2-2.3 %
+    # with 1-3 replayed holds).
     assert ur["median_abs_eps"] == pytest.approx(zenoh["median_abs_eps"], rel=0.1)
     assert status["robot_control_errors"] == 0 and status["robot_ur_stops"] == 0
 

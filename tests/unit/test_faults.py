@@ -45,6 +45,9 @@ def test_the_syntax_persists_or_clears():
     assert [faults.active(sched, t) for t in (0.5, 1.5, 3.0, 99.0)] == [True, False, True, True]
     assert faults.schedule(["ft.bias@0"], "robot.overspeed") is None
     assert not faults.active(None, 0.0)
+    # since: seconds into the window that covers t (supervisor.stale_state's age), None outside one
+    assert [faults.since(sched, t) for t in (0.25, 1.5, 3.5)] == [0.25, None, 0.5]
+    assert faults.since(None, 0.0) is None
 
 
 @pytest.mark.parametrize(

@@ -312,6 +312,38 @@ def test_a_stale_input_holds_up_to_hold_max_ms_then_latches_its_stale_veto(cause
     assert_veto(run, run.step(stale=frozenset({cause}), stale_age_ms=S.hold_max_ms + 0.1), "stale_" + cause)
 
 
+def stale_state_run(window: str) -> tuple[Run, list[Limits]]:
+    """A run with supervisor.stale_state from 10 ticks after RUNNING began (half a tick early, so that
+    rounding never moves it), then 200 ticks with every input fresh."""
+    start_s = (CFG.ft.tare_ticks + 10 - 0.5) * DT
+    run = Run(load_config(overrides=[f'scenario.faults=["supervisor.stale_state@{start_s:.4f}{window}"]']))
+    return run, [run.step() for _ in range(200)]
+
+
+def test_the_stale_state_fault_holds_over_its_window_then_re_arms_by_itself():
+    run, limits = stale_state_run(f"+{20 * DT:.4f}")  # 20 ticks
+    life = [lim.lifecycle for lim in limits]
+    assert life[:10] == [Lifecycle.RUNNING] * 10  # before the window
+    # stale for the window's 20 ticks, then fresh: the resume_ticks-th fresh tick re-arms; then RUNNING
+    end = 10 + 20 + S.resume_ticks - 1
+    assert life[10:end] == [Lifecycle.HOLD] * (end - 10) and life[end] == Lifecycle.ARMED
+    assert set(life[end + 1 :]) == {Lifecycle.RUNNING}
+    assert {lim.hold_reason for lim in limits[10:end]} == {"state"} and not any(lim.veto for lim in limits)
+    assert limits[-1].holds == 1
+    _, plain = stale_state_run("+0")  # the positive control: an empty window holds nothing
+    assert {lim.lifecycle for lim in plain} == {Lifecycle.RUNNING}
+
+
+def test_the_stale_state_fault_latches_stale_state_once_its_age_passes_hold_max_ms():
+    """Its age is the time since the window began plus heartbeat_timeout_ms (the silence it takes to be
+    stale at all): past hold_max_ms at (250 - 20) ms = 115 ticks into the window."""
+    run, limits = stale_state_run("")  # persists
+    first = next(i for i, lim in enumerate(limits) if lim.veto)
+    ticks = math.ceil((S.hold_max_ms - S.heartbeat_timeout_ms) / (1e3 * DT))
+    assert first == 10 + ticks and limits[first].veto_reason == "stale_state"
+    assert {lim.lifecycle for lim in limits[10:first]} == {Lifecycle.HOLD}
+
+
 def test_a_silent_ft_source_latches_stale_ft_once_its_silence_passes_hold_max_ms():
     """The controller reports ft_stale after ft.timeout_ms of silence; the supervisor adds its own time."""
     run = Run()
