@@ -47,6 +47,7 @@ class TareOutcome(NamedTuple):
 
 
 RUNNING_REFUSAL = "the system is RUNNING (pushing): tare only while not RUNNING or during a HOLD"
+SILENT_REFUSAL = "the F/T source went silent during the tare window: the old tare stays"
 
 
 class ControllerCore:
@@ -120,6 +121,9 @@ class ControllerCore:
         if self.tare_requests != self._tares_taken:
             self._tares_taken = self.tare_requests
             self._begin_tare(state.seq, running, ft_stale)
+        if ft_stale and self.ft.retaring:  # the held wrench is no measurement: no tare from it
+            self.ft.abort_retare()
+            self._end_tare(state.seq, SILENT_REFUSAL)
         st = self.kin.evaluate(state.actual_q)  # the measured pose and the IK's Jacobian, once a tick
         if not running:
             out = self._hold(state, limits, st, w_meas)

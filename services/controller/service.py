@@ -61,7 +61,13 @@ class ControllerShell:
         pacer = self.pacer.metrics() if self.pacer else {}
         bias = {f"ft_bias_{a}_n": float(v) for a, v in zip("xyz", self.core.ft.tare, strict=True)}
         timings = {**self.wait.percentiles_us("wait"), **self.compute.percentiles_us("compute"), **pacer}
-        return {**timings, **bias, "reanchors": float(self.core.reanchors)}
+        can = getattr(self.ft.source, "stats", None) if self.ft is not None else None  # ft.source = "can"
+        answers = (
+            {}
+            if can is None
+            else {f"ft_can_{n}": float(getattr(can, n)) for n in ("accepted", "timeouts", "late")}
+        )
+        return {**timings, **bias, **answers, "reanchors": float(self.core.reanchors)}
 
     def on_tare(self, payload: bytes) -> dict[str, Any]:
         """`upaa tare`: taken at the next tick; the reply waits for the window of ft.tare_ticks samples."""

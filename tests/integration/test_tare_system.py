@@ -10,7 +10,7 @@ import pytest
 from tests.integration.realtime import cfg, newest, speed, story, wait_until
 from upaa.common import faults
 from upaa.common.wire.messages import Lifecycle
-from upaa.services.controller.core import RUNNING_REFUSAL
+from upaa.services.controller.core import RUNNING_REFUSAL, SILENT_REFUSAL
 from upaa.services.runs.distributed import System
 from upaa.services.shell import client
 
@@ -49,6 +49,23 @@ def refused_while_running(system: System) -> dict:
     raise AssertionError(f"a HOLD met each of {HOLD_RETRIES} tares asked while RUNNING")
 
 
+def controller_metrics(system: System) -> dict:
+    return next(
+        r.status for r in client.status(system.endpoint, system.cfg.robot.id) if r.service == "controller"
+    )["metrics"]
+
+
+def tare_while_vetoed(system: System) -> dict:
+    """The reply to a tare; one refused because the F/T source fell silent in its window (a stall of the
+    loaded host) is the fail-safe event retried, at most HOLD_RETRIES times."""
+    for _ in range(HOLD_RETRIES):
+        (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
+        if reply["reason"] != SILENT_REFUSAL:
+            return reply
+        print(f"tare at tick {reply['tick']}: {reply['reason']}; asking again")
+    raise AssertionError(f"the F/T source fell silent in each of {HOLD_RETRIES} tare windows")
+
+
 @pytest.mark.parametrize("source", ["rtde", "can"])
 def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source):
     still = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600", f'ft.source="{source}"',
@@ -62,16 +79,19 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         wait_until(system, lambda: newest(system)[0].timestamp > BIAS_AT_S - 2.0, 60.0, "the robot's clock")
         client.kill(ep, rid)
         wait_until(system, lambda: newest_limits(system).veto, 5.0, "the veto")
-        wait_until(system, lambda: newest(system)[0].timestamp > BIAS_AT_S + 0.2, 10.0, "the bias")
-        (done,) = client.tare(ep, rid)
+        # 1 s past the bias: the robot's clock is its wall clock, and its ticks may trail it after a stall
+        wait_until(system, lambda: newest(system)[0].timestamp > BIAS_AT_S + 1.0, 10.0, "the bias")
+        done = tare_while_vetoed(system)
         assert done["accepted"] and done["source"] == source, done
-        assert np.allclose(done["bias_n"], faults.FT_BIAS_N, atol=CAN_LSB_N), done  # every force axis
+        assert np.allclose(done["bias_n"], faults.FT_BIAS_N, atol=CAN_LSB_N), (
+            done,
+            controller_metrics(system),
+        )
         tel = wait_until(
             system, lambda: (t := newest_telemetry(system)).seq > done["tick"] and t, 30.0, "telemetry"
         )
         assert np.array_equal(tel.ft_bias, done["bias_n"])
-        status = next(r.status for r in client.status(ep, rid) if r.service == "controller")
-        assert status["metrics"]["ft_bias_y_n"] == done["bias_n"][1]
+        assert controller_metrics(system)["ft_bias_y_n"] == done["bias_n"][1]
         client.reset(ep, rid)
         wait_until(system, lambda: running(system), 15.0, "RUNNING again (the 5 s unlock)")
         time.sleep(0.5)

@@ -8,7 +8,7 @@ from upaa.common.config import load_config
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.tick import initial_limits
 from upaa.common.wire.messages import Lifecycle, RobotState
-from upaa.services.controller.core import RUNNING_REFUSAL, ControllerCore
+from upaa.services.controller.core import RUNNING_REFUSAL, SILENT_REFUSAL, ControllerCore
 
 CFG = load_config(overrides=['robot.env="pointmass"'])
 N = CFG.ft.tare_ticks
@@ -75,3 +75,15 @@ def test_running_before_the_window_is_full_keeps_the_old_tare():
     pushed(core, k, 1, Lifecycle.RUNNING, -17.0)
     assert core.tare_outcome.tick == k and not core.tare_outcome.accepted
     assert core.ft.tare[1] == -2.0 and "old tare stays" in core.tare_outcome.reason
+
+
+def test_a_source_that_falls_silent_during_the_window_keeps_the_old_tare():
+    """The held wrench of a silent source is no measurement: the window is cut short, the tare refused."""
+    core, k = started_core()
+    core.tare_requests += 1
+    _, k = pushed(core, k, 10, Lifecycle.STOPPED, -17.0, veto=True)
+    core.step(state(k, -17.0), limits(Lifecycle.STOPPED, veto=True), ft_stale=True)
+    assert core.tare_outcome == (k, False, SILENT_REFUSAL, (0.0, -2.0, 0.0))
+    assert not core.ft.retaring and core.ft.tare[1] == -2.0
+    pushed(core, k + 1, N, Lifecycle.STOPPED, -17.0, veto=True)  # fresh again: no window goes on
+    assert core.tare_outcome.tick == k and core.ft.tare[1] == -2.0
