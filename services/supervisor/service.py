@@ -22,19 +22,19 @@ def age(arrival: Arrival | None, now: float) -> float:
     return math.inf if arrival is None else now - arrival.t
 
 
-def telemetry_age(tel: Arrival | None, states: Mailbox, now: float, dt: float) -> float:
-    """Seconds since the state the newest telemetry answers arrived here, or since the telemetry did
-    if that is longer: a controller that falls behind sends telemetry on time but about old ticks
-    (docs/architecture.md, "Content age"). A state this mailbox no longer holds (or lost on its way
-    here) is dated from the newest one, one dt a tick before it."""
-    if tel is None:
+def content_age(answer: Arrival | None, states: Mailbox, now: float, dt: float) -> float:
+    """Seconds since the state that an answer about robot tick seq (telemetry(k), p_plus(k)) goes back
+    to arrived here, or since the answer did if that is longer: a service that falls behind answers
+    on time but about old ticks (docs/architecture.md, "Content age"). A state this mailbox no longer
+    holds (or lost on its way here) is dated from the newest one, one dt a tick before it."""
+    if answer is None:
         return math.inf
-    answered = states.get(tel.msg.seq)
+    answered = states.get(answer.msg.seq)
     if answered is not None:
-        return now - min(tel.t, answered.t)
+        return now - min(answer.t, answered.t)
     newest = states.newest()
-    behind = newest.msg.seq - tel.msg.seq if newest is not None else 0
-    return max(now - tel.t, now - newest.t + behind * dt) if behind > 0 else now - tel.t
+    behind = newest.msg.seq - answer.msg.seq if newest is not None else 0
+    return max(now - answer.t, now - newest.t + behind * dt) if behind > 0 else now - answer.t
 
 
 class SupervisorShell:
@@ -133,8 +133,9 @@ class SupervisorShell:
             pacer.tick()
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
+            dt = self.cfg.robot.dt_s
             ages = {"heartbeat": now - last, "state": age(state, now),
-                    "telemetry": telemetry_age(tel, self.states, now, self.cfg.robot.dt_s)}  # fmt: skip
+                    "telemetry": content_age(tel, self.states, now, dt)}  # fmt: skip
             last = now
             stale = frozenset(name for name, a in ages.items() if a > limit_s)
             fresh_tel = tel.msg if tel is not None and tel.msg.seq > handled else None
@@ -143,7 +144,7 @@ class SupervisorShell:
             kill, reset = self.operator()
             inputs = SupervisorInputs(
                 fresh_tel, state.msg if state else None, pp.msg if pp else None, kill, reset, stale,
-                estimator_stale=age(pp, now) > limit_s, now_s=now,
+                estimator_stale=content_age(pp, self.states, now, dt) > limit_s, now_s=now,
                 stale_age_ms=1e3 * max((ages[n] for n in stale), default=0.0),
             )  # fmt: skip
             self.publish(self.seq, inputs)

@@ -83,27 +83,27 @@ def test_an_estimator_stall_is_answered_by_its_fallback_not_by_a_hold(seconds):
     system = moving_system(*PUSH)
     fallback = []
 
-    def engaged():  # polled while the estimator is stopped
+    def fallback_is(value: float) -> bool:  # the supervisor's status, a reply at all and that value
         st = system.status("supervisor", 0.5)
-        return st is not None and st.metrics.get("estimator_fallback") == 1.0
+        return st is not None and st.metrics.get("estimator_fallback") == value
 
     try:
         if seconds > 1.0:
-            stall(
-                system, "estimator", seconds, lambda: fallback.append(wait_until(system, engaged, 1.0, "it"))
-            )
+            engaged = lambda: fallback.append(wait_until(system, lambda: fallback_is(1.0), 1.0, "it"))  # noqa: E731
+            stall(system, "estimator", seconds, engaged)
         else:
             stall(system, "estimator", seconds)
-        time.sleep(0.5)
-        state, _ = newest(system)
+        # The estimator first works off the telemetry that queued while it was stopped, so its answers
+        # may come in bunches for a while; the fallback lets go at the first fresh one after that.
+        t0 = time.monotonic()
+        wait_until(system, lambda: fallback_is(0.0), 10.0, "the fallback to let go")
+        print(f"estimator stalled {seconds} s: the fallback let go {time.monotonic() - t0:.2f} s after")
+        wait_until(system, lambda: speed(newest(system)[0]) > 0.01, 10.0, "the push")  # still pushing
         veto = system.collector.veto()
-        after = system.status("supervisor", 2.0).metrics
     finally:
         system.close()
     assert veto is None, veto.veto_reason
-    assert speed(state) > 0.01  # still pushing
     assert fallback or seconds < 1.0  # the supervisor held, then decayed p_plus itself
-    assert after["estimator_fallback"] == 0.0  # and let go once the estimator answered again
 
 
 def test_status_json_gives_each_service_its_pid_lifecycle_holds_misses_cpu_and_rss():

@@ -24,7 +24,7 @@ from upaa.common.wire.messages import (
 )
 from upaa.services.shell.node import Arrival, Mailbox
 from upaa.services.supervisor.core import HISTORY, SupervisorCore, SupervisorInputs
-from upaa.services.supervisor.service import telemetry_age
+from upaa.services.supervisor.service import content_age
 
 CFG = load_config()
 S, C, DT = CFG.supervisor, CFG.controller, CFG.robot.dt_s
@@ -504,15 +504,19 @@ def test_limits_cite_the_older_of_the_newest_state_and_telemetry_they_judged():
     assert sup.step(4, SupervisorInputs(telemetry(9, -1, 0.0), None, None)).basis_seq == 8  # state 8
 
 
-def test_telemetry_about_an_old_tick_is_as_old_as_that_tick_however_fresh_it_arrives():
+def test_an_answer_about_an_old_tick_is_as_old_as_that_tick_however_fresh_it_arrives():
     """A controller that falls behind sends telemetry on time about old states: its age is the age of
     the state it answers here (docs/architecture.md, "Content age")."""
     states, now = Mailbox(), 100.0
     for k in range(300):  # state(k) arrived here at 100 - (299 - k) * 2 ms
         states.put(k, Arrival(replace(state(), seq=k), now - (299 - k) * DT, "robot"))
     tel = lambda seq, t=now: Arrival(telemetry(seq, -1, 0.0), t, "controller")  # noqa: E731
-    assert telemetry_age(tel(299), states, now, DT) == pytest.approx(0.0)  # the control: about the newest
-    assert telemetry_age(tel(289), states, now, DT) == pytest.approx(0.020)  # 10 ticks behind: 20 ms
-    assert telemetry_age(tel(299, now - 0.030), states, now, DT) == pytest.approx(0.030)  # silent 30 ms
-    assert telemetry_age(tel(10), states, now, DT) == pytest.approx(0.578)  # no longer kept: by seq
-    assert telemetry_age(None, states, now, DT) == math.inf
+    assert content_age(tel(299), states, now, DT) == pytest.approx(0.0)  # the control: about the newest
+    assert content_age(tel(289), states, now, DT) == pytest.approx(0.020)  # 10 ticks behind: 20 ms
+    assert content_age(tel(299, now - 0.030), states, now, DT) == pytest.approx(0.030)  # silent 30 ms
+    assert content_age(tel(10), states, now, DT) == pytest.approx(0.578)  # no longer kept: by seq
+    assert content_age(None, states, now, DT) == math.inf
+    # p_plus(k) answers telemetry(k), so it is dated the same way: an estimator working off a backlog
+    pp = lambda seq: Arrival(PPlus(seq, np.zeros(3)), now, "estimator")  # noqa: E731
+    assert content_age(pp(298), states, now, DT) == pytest.approx(0.002)
+    assert content_age(pp(200), states, now, DT) == pytest.approx(0.198)
