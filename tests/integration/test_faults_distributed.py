@@ -136,7 +136,8 @@ def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
         assert veto.reason == fault.veto, story(system)
         # the robot tick the veto judged: after the fault began (less a watchdog period, the most a
         # moving robot's limits may lag its own tick), within the lockstep bound of 50 ticks after it
-        judged = system.collector.veto().basis_seq  # the summary's veto_robot_tick
+        # the summary's veto_robot_tick (the Veto message may come before the collector has the limits)
+        judged = wait_until(system, system.collector.veto, 5.0, "the vetoed limits").basis_seq
         assert K2 - 10 <= judged <= K2 + 50, (judged, K2)
         t1 = wait_until(system, lambda: first_stopped_after(system, veto.t_monotonic), 10.0, "the stop")
         assert t1 - veto.t_monotonic <= 0.100, (
