@@ -153,9 +153,13 @@ def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
 
 
 def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears():
-    """robot.nonfinite_state@2+2 in realtime: a reset at ~2.5 s is refused, one after 4 s is granted."""
+    """robot.nonfinite_state@2+4 in realtime: a reset at ~2.5 s is refused, one after 6 s is granted.
+
+    The times are the robot's ticks as the test's collector sees them. The collector is not
+    prioritised and on a loaded host lags the system by up to about 1 s (0.6-1.0 s measured here), so
+    the fault lasts 4 s: a reset sent at 2.5 s by the collector's view still meets it."""
     sets = [*BASE, "task.back_and_forth=true", "task.duration_s=60"]  # under way well past the reset
-    c = load_config(overrides=[*sets, 'scenario.faults=["robot.nonfinite_state@2+2"]'], controller="upaa")
+    c = load_config(overrides=[*sets, 'scenario.faults=["robot.nonfinite_state@2+4"]'], controller="upaa")
     with System(c, "realtime") as system:
         ep, rid = system.endpoint, c.robot.id
         wait_until(system, lambda: system.collector.veto(), 30.0, "the veto")
@@ -170,7 +174,7 @@ def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears(
 
         assert "nonfinite_state still fails" in wait_until(system, refused, 10.0, "the refusal")
         assert system.collector.limits[max(system.collector.limits)].veto
-        while newest(system)[0].seq * DT < 4.2:  # the fault has cleared
+        while newest(system)[0].seq * DT < 6.2:  # the fault has cleared
             time.sleep(0.01)
         tools.reset(ep, rid)
         newest_limits = lambda: system.collector.limits[max(system.collector.limits)]  # noqa: E731
