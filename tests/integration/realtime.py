@@ -13,7 +13,7 @@ import numpy as np
 
 from upaa.common.config import load_config
 from upaa.common.wire.messages import Lifecycle, RobotState
-from upaa.services.runs.distributed import System
+from upaa.services.runs.distributed import RunCollector, System
 
 POINTMASS = ['robot.env="pointmass"']
 # Under way for 2 minutes inside the shipped workspace and tank: the 1.57 m push, then back and forth
@@ -91,9 +91,9 @@ class HoldSpan(NamedTuple):
     last_basis: int
 
 
-def hold_spans(system: System) -> list[HoldSpan]:
+def hold_spans(collector: RunCollector) -> list[HoldSpan]:
     """Every HOLD in the collected limits, in order."""
-    limits, spans, previous = system.collector.limits.copy(), [], None
+    limits, spans, previous = collector.limits.copy(), [], None
     for k in sorted(limits):
         lim = limits[k]
         if lim.lifecycle == Lifecycle.HOLD:
@@ -106,7 +106,7 @@ def hold_spans(system: System) -> list[HoldSpan]:
 
 def holds_after(system: System, seq: int) -> list[tuple[int, str]]:
     """(first supervisor tick, cause) of every HOLD in the limits after supervisor tick seq."""
-    return [(h.tick, h.cause) for h in hold_spans(system) if h.tick > seq]
+    return [(h.tick, h.cause) for h in hold_spans(system.collector) if h.tick > seq]
 
 
 def replayed_holds(system: System, end: int, physics_clock: bool = False) -> list[str]:
@@ -124,7 +124,7 @@ def replayed_holds(system: System, end: int, physics_clock: bool = False) -> lis
     at = (lambda k: states[k].timestamp - t0) if physics_clock else (lambda k: k * dt)  # noqa: E731
     return [f"supervisor.stale_state@{at(h.first_basis) - 0.5 * dt:.4f}"
             f"+{max(dt, at(h.last_basis) - at(h.first_basis) + (2 - resume) * dt):.4f}"
-            for h in hold_spans(system) if h.first_basis < end]  # fmt: skip
+            for h in hold_spans(system.collector) if h.first_basis < end]  # fmt: skip
 
 
 def faults_set(specs: list[str]) -> str:

@@ -1,6 +1,11 @@
 """docker-compose.yml emulated without an engine: its commands and environment, the host `router` as
 127.0.0.1 on a free port, container paths as local files (the credentials volume a fresh folder); the
-one-shot `secrets` service, a short push, then every healthcheck."""
+one-shot `secrets` service, a short push, then every healthcheck.
+
+A stall of the host may hold the push (a stale input stopped the arm; the run re-armed by itself), and a
+hold re-anchors x_d at the measured pose, so the box travels less (0.041 m after holds in one CI run,
+about 0.09 m without). The test retries the push, at most RETRIES times and printed, only when it held
+and moved the box less than MIN_TRAVEL_M; every other failure fails."""
 
 from __future__ import annotations
 
@@ -8,12 +13,14 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 import zenoh
 
 from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
+from tests.integration.realtime import HoldSpan, hold_spans
 from upaa.common.config import load_config
 from upaa.common.law.reference import nominal_duration_s
 from upaa.common.wire.messages import Limits
@@ -28,6 +35,16 @@ pytestmark = pytest.mark.integration
 # of the host may bring a HOLD, never a latched stale_* veto.
 SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
+MIN_TRAVEL_M = 0.05  # the box moved (0.2 m push: about 0.09 m)
+RETRIES = 2
+
+
+class Push(NamedTuple):
+    """What one compose push did: the veto (None: none latched), the box's travel, the HOLDs."""
+
+    veto: Limits | None
+    box_travel_m: float
+    holds: list[HoldSpan]
 
 
 def python_argv(argv: list[str]) -> list[str]:
@@ -53,14 +70,21 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push(tmp_path):
-    secrets = tmp_path / "volume"  # first use: an empty credentials volume
-    veto = compose_push(load(), secrets)
-    assert veto is None, veto
+    for attempt in range(1 + RETRIES):
+        secrets = tmp_path / f"volume{attempt}"  # first use: an empty credentials volume
+        push = compose_push(load(), secrets)
+        if push.veto is not None or push.box_travel_m > MIN_TRAVEL_M or not push.holds or attempt == RETRIES:
+            break
+        print(f"\ncompose push: retry {attempt + 1} of {RETRIES} after {len(push.holds)} HOLDs left "
+              f"{push.box_travel_m:.3f} m of box travel (the host stalled)")  # fmt: skip
+    print(f"\ncompose push: {push}, attempts {attempt + 1}")
+    assert push.veto is None, push.veto  # a hold may come, a latched veto never
+    assert push.box_travel_m > MIN_TRAVEL_M, push
     assert {f.stat().st_mode & 0o777 for f in secrets.iterdir()} == {0o600}  # made by the one-shot
 
 
-def compose_push(compose: dict, secrets: Path) -> Limits | None:
-    """Start the compose services in their order, run the push, check every healthcheck; the veto.
+def compose_push(compose: dict, secrets: Path) -> Push:
+    """Start the compose services in their order, run the push, check every healthcheck.
 
     secrets: the (empty) folder standing in for the credentials volume.
     """
@@ -106,15 +130,15 @@ def compose_push(compose: dict, secrets: Path) -> Limits | None:
             assert not dead, f"{dead[0]} exited:\n{children[dead[0]].output()[-3000:]}"
             assert time.monotonic() < deadline, "the push did not finish"
             time.sleep(0.2)
-        if rec.veto() is not None:
-            return rec.veto()
-        assert rec.progress_fields()["box_travel_m"] > 0.05  # the box moved (0.2 m push: about 0.09 m)
+        push = Push(rec.veto(), rec.progress_fields()["box_travel_m"], hold_spans(rec))
+        if push.veto is not None:
+            return push
         for name in ("robot", "controller", "supervisor", "estimator"):
             check = localize(services[name]["healthcheck"]["test"], hosts, secrets)
             env = child_env(services[name], {**SHORT, **health[name]}, hosts)
             assert healthy(check, env), f"{name}'s healthcheck failed"
         del handles
-        return None
+        return push
     finally:
         if session is not None:
             session.close()
