@@ -15,7 +15,7 @@ from upaa.common.config import FtConfig
 from upaa.common.wire import can_frames as ft_can
 from upaa.common.wire.messages import RobotState
 
-_DRAIN_MAX = 64  # frames taken per request() after a missed answer
+_DRAIN_MAX = 64  # frames request() takes at most before its SYNC (a babbling bus cannot hold it longer)
 
 
 class FtSource(Protocol):
@@ -73,8 +73,10 @@ class CanFtSource:
 
     request() sends SYNC; read() then waits at most wait_ms (default timeout_ms) of wall clock for
     the first complete valid pair after it and returns it at once, so in lockstep each tick reads
-    the answer to its own SYNC. If an answer misses its wait, the next request() first drains what
-    has arrived since (counted as late), so a late answer is never taken for the next tick's.
+    the answer to its own SYNC. Each request() first drains what has arrived since the last read()
+    (counted as late): an answer that missed its wait and arrives before the next request() is never
+    taken for the next tick's, and one that arrives after it is taken once, one tick old; old
+    answers never queue up (they grew once to 1.1 s behind the sensor when only a missed wait drained).
     Bus errors (an unplugged adapter) are counted, never raised; stale() then turns true.
     """
 
@@ -121,12 +123,11 @@ class CanFtSource:
 
     def request(self, state: RobotState | None = None) -> None:
         """Send this tick's SYNC (state is unused: the wrench comes from the wire)."""
-        if self._outstanding:
-            for _ in range(_DRAIN_MAX):
-                arrived, sample = self._recv(0.0)
-                if not arrived:
-                    break
-                self._late += sample is not None
+        for _ in range(_DRAIN_MAX):
+            arrived, sample = self._recv(0.0)
+            if not arrived:
+                break
+            self._late += sample is not None
         self._outstanding = False
         if self._bus is None:
             return

@@ -223,14 +223,41 @@ def test_late_answer_is_drained_not_taken_for_the_next_tick(wire):
         src.close()
 
 
+def test_an_answer_later_than_the_next_sync_costs_one_tick_not_a_lasting_lag(wire):
+    """The answer to tick 0 arrives after tick 1's SYNC, so tick 1 takes it (nothing tells them apart
+    but the counter's history); tick 2 must read its own answer again, not tick 1's (a queue of old
+    answers once grew this way to 1.1 s behind the sensor)."""
+    bus, channel = wire
+    sensor = FtCanSensor(bus, start=False)
+    src = CanFtSource("virtual", channel, timeout_ms=20.0, wait_ms=1.0)
+    try:
+        sensor.set_wrench([0.0] * 6)
+        src.request()
+        assert src.read(0.0) is None  # nobody answered in time
+        src.request()  # tick 1's SYNC goes out before tick 0's answer
+        for k in (0, 1):
+            sensor.set_wrench([float(k)] * 6)
+            assert sensor.serve_once(1.0)
+        assert np.array_equal(src.read(0.002), [0.0] * 6)  # one tick old
+        for k in range(2, 6):
+            sensor.set_wrench([float(k)] * 6)
+            src.request()
+            assert sensor.serve_once(1.0)
+            assert np.array_equal(src.read(0.002 * k), [float(k)] * 6), k
+        s = src.stats
+        assert (s.late, s.timeouts, s.accepted) == (1, 1, 6)
+    finally:
+        src.close()
+
+
 def test_bad_frames_on_the_bus_are_counted_by_the_source(wire):
     bus, channel = wire
     src = CanFtSource("virtual", channel, timeout_ms=20.0, wait_ms=50.0)
     try:
         f1, f2 = ft_can.encode_wrench([3.0] * 6, 9)
+        src.request()  # the answer after its SYNC: what came before it is drained as old
         for arb, data in [(0x181, f1.data[:6]), (0x7E5, b"\1"), (0x281, f2.data), f1, f2]:
             bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-        src.request()
         assert np.array_equal(src.read(0.0), [3.0] * 6)
         rejected = src.stats.rejected
         assert (rejected["dlc"], rejected["unknown_id"], rejected["unpaired"]) == (1, 1, 1)
