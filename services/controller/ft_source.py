@@ -64,7 +64,7 @@ class CanFtStats:
     accepted: int
     rejected: dict[str, int]  # by ft_can.Reject reason
     timeouts: int  # read() found no answer to its SYNC within wait
-    late: int  # samples that arrived after their read() had timed out, discarded
+    late: int  # answers to an earlier SYNC (by their counter), skipped
     bus_errors: int  # send/recv raised, or an error frame arrived
 
 
@@ -72,12 +72,15 @@ class CanFtSource:
     """SYNC out, TPDO pair back, over any python-can interface (socketcan, pcan, slcan, virtual...).
 
     request() sends SYNC; read() then waits at most wait_ms (default timeout_ms) of wall clock for
-    the first complete valid pair after it and returns it at once, so in lockstep each tick reads
-    the answer to its own SYNC. Each request() first drains what has arrived since the last read()
-    (counted as late): an answer that missed its wait and arrives before the next request() is never
-    taken for the next tick's, and one that arrives after it is taken once, one tick old; old
-    answers never queue up (they grew once to 1.1 s behind the sensor when only a missed wait drained).
-    Bus errors (an unplugged adapter) are counted, never raised; stale() then turns true.
+    the answer to that SYNC and returns it at once, so in lockstep each tick reads the answer to its
+    own SYNC. The answer is told by its counter, which the sensor raises by one per answer: the first
+    sample sets the count, and each SYNC after it expects the next counter. A sample with an earlier
+    counter answers an earlier SYNC: read() skips it (counted as late) and reads on, so answers that
+    queue up in a transport are consumed, never taken for the current tick's. One with a later
+    counter (the sensor answered SYNCs this source did not send) resets the count. So does a stale
+    source: a sensor that missed a SYNC answers one behind from then on, its answers are skipped for
+    timeout_ms, and the supervisor holds meanwhile. Bus errors (an unplugged adapter) are counted,
+    never raised; stale() then turns true.
     """
 
     def __init__(
@@ -98,6 +101,7 @@ class CanFtSource:
         self.last: ft_can.FtSample | None = None
         self._timeouts = self._late = self._bus_errors = 0
         self._outstanding = False
+        self._expected: int | None = None  # the counter of the answer to the newest SYNC
         self._last_ok_s = -math.inf
         self._sync = can.Message(arbitration_id=ft_can.SYNC_ID, data=b"", is_extended_id=False)
         self._bus: can.BusABC | None = can.Bus(
@@ -123,11 +127,6 @@ class CanFtSource:
 
     def request(self, state: RobotState | None = None) -> None:
         """Send this tick's SYNC (state is unused: the wrench comes from the wire)."""
-        for _ in range(_DRAIN_MAX):
-            arrived, sample = self._recv(0.0)
-            if not arrived:
-                break
-            self._late += sample is not None
         self._outstanding = False
         if self._bus is None:
             return
@@ -137,22 +136,32 @@ class CanFtSource:
             self._bus_errors += 1
             return
         self._outstanding = True
+        if self._expected is not None:
+            self._expected = (self._expected + 1) % 256
 
     def read(self, now_s: float) -> np.ndarray | None:
         """The wrench answering the last SYNC [N, Nm], or None if none came within wait_s."""
         if not self._outstanding:
             return None
+        if self.stale(now_s):
+            self._expected = None  # the next answer sets the count again
         deadline = time.monotonic() + self.wait_s
         while True:
             errors = self._bus_errors
             arrived, sample = self._recv(max(deadline - time.monotonic(), 0.0))
-            if sample is not None:
-                self._outstanding = False
+            if sample is not None and self._answers_earlier_sync(sample):
+                self._late += 1
+            elif sample is not None:
+                self._outstanding, self._expected = False, sample.counter
                 self.last, self._last_ok_s = sample, now_s
                 return np.array(sample.wrench)
             if (not arrived and self._bus_errors > errors) or time.monotonic() >= deadline:
                 self._timeouts += 1
                 return None
+
+    def _answers_earlier_sync(self, sample: ft_can.FtSample) -> bool:
+        """The sample's counter is behind the count (by less than half the counter's range)."""
+        return self._expected is not None and 0 < (self._expected - sample.counter) % 256 < 128
 
     def stale(self, now_s: float) -> bool:
         """No valid sample for longer than timeout_ms (true before the first one)."""

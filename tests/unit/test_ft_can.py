@@ -204,48 +204,60 @@ def test_sensor_and_source_on_a_virtual_bus(wire):
         src.close()
 
 
-def test_late_answer_is_drained_not_taken_for_the_next_tick(wire):
+def test_answers_to_earlier_syncs_are_skipped_by_their_counter(wire):
+    """The answer to tick 0 arrives after tick 1's SYNC: tick 1 skips it and reads its own; answers
+    queued in a transport are never taken for the current tick's (a queue once held the wrench
+    1.7 s behind the sensor, over the emulated SLCAN adapter, while the source counted as fresh)."""
     bus, channel = wire
     sensor = FtCanSensor(bus, start=False)
     src = CanFtSource("virtual", channel, timeout_ms=20.0, wait_ms=1.0)
     try:
-        sensor.set_wrench([1.0] * 6)
-        src.request()
-        assert src.read(0.0) is None  # nobody answered in time
-        assert sensor.serve_once(1.0)  # the answer to tick 0 arrives late
-        sensor.set_wrench([2.0] * 6)
+        sensor.set_wrench([9.0] * 6)
         src.request()
         assert sensor.serve_once(1.0)
-        assert np.array_equal(src.read(0.002), [2.0] * 6)
+        assert np.array_equal(src.read(0.0), [9.0] * 6)  # the first answer sets the count
+        src.request()
+        assert src.read(0.002) is None  # nobody answered in time
+        src.request()  # tick 2's SYNC goes out before tick 1's answer
+        for k in (1, 2):
+            sensor.set_wrench([float(k)] * 6)
+            assert sensor.serve_once(1.0)
+        assert np.array_equal(src.read(0.004), [2.0] * 6)  # its own, not tick 1's
+        for k in range(3, 300):  # past the counter's wrap
+            sensor.set_wrench([float(k % 30)] * 6)  # torques saturate at 32 Nm
+            src.request()
+            assert sensor.serve_once(1.0)
+            assert np.array_equal(src.read(0.002 * k), [float(k % 30)] * 6), k
         s = src.stats
-        assert (s.late, s.timeouts, s.accepted) == (1, 1, 2)
+        assert (s.late, s.timeouts, s.accepted) == (1, 1, 300)
     finally:
         src.close()
 
 
-def test_an_answer_later_than_the_next_sync_costs_one_tick_not_a_lasting_lag(wire):
-    """The answer to tick 0 arrives after tick 1's SYNC, so tick 1 takes it (nothing tells them apart
-    but the counter's history); tick 2 must read its own answer again, not tick 1's (a queue of old
-    answers once grew this way to 1.1 s behind the sensor)."""
+def test_a_sensor_that_missed_a_sync_is_skipped_until_stale_then_counted_again(wire):
+    """A SYNC the sensor never saw leaves its answers one behind the count: skipped (fail-safe: the
+    source goes stale and the supervisor holds), then, stale, the next answer sets the count again."""
     bus, channel = wire
     sensor = FtCanSensor(bus, start=False)
     src = CanFtSource("virtual", channel, timeout_ms=20.0, wait_ms=1.0)
     try:
-        sensor.set_wrench([0.0] * 6)
         src.request()
-        assert src.read(0.0) is None  # nobody answered in time
-        src.request()  # tick 1's SYNC goes out before tick 0's answer
-        for k in (0, 1):
-            sensor.set_wrench([float(k)] * 6)
-            assert sensor.serve_once(1.0)
-        assert np.array_equal(src.read(0.002), [0.0] * 6)  # one tick old
-        for k in range(2, 6):
-            sensor.set_wrench([float(k)] * 6)
+        assert sensor.serve_once(1.0) and src.read(0.0) is not None
+        src.request()
+        assert bus.recv(1.0) is not None  # SYNC 1 lost before the sensor saw it
+        assert src.read(0.002) is None
+        k = 2
+        while not src.stale(0.002 * k):
             src.request()
             assert sensor.serve_once(1.0)
-            assert np.array_equal(src.read(0.002 * k), [float(k)] * 6), k
-        s = src.stats
-        assert (s.late, s.timeouts, s.accepted) == (1, 1, 6)
+            assert src.read(0.002 * k) is None, k  # one behind: an earlier SYNC's, by the count
+            k += 1
+        assert 10 <= k - 1 <= 11  # 20 ms of ticks, +-1 rounding
+        sensor.set_wrench([4.0] * 6)
+        src.request()
+        assert sensor.serve_once(1.0)
+        assert np.array_equal(src.read(0.002 * k), [4.0] * 6)  # stale: counted again
+        assert src.stats.late == k - 2
     finally:
         src.close()
 
