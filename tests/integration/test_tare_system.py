@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -49,10 +50,12 @@ def refused_while_running(system: System) -> dict:
     raise AssertionError(f"a HOLD met each of {HOLD_RETRIES} tares asked while RUNNING")
 
 
+def service_status(system: System, service: str) -> dict:
+    return next(r.status for r in client.status(system.endpoint, system.cfg.robot.id) if r.service == service)
+
+
 def controller_metrics(system: System) -> dict:
-    return next(
-        r.status for r in client.status(system.endpoint, system.cfg.robot.id) if r.service == "controller"
-    )["metrics"]
+    return service_status(system, "controller")["metrics"]
 
 
 def tare_while_vetoed(system: System) -> dict:
@@ -64,6 +67,21 @@ def tare_while_vetoed(system: System) -> dict:
             return reply
         print(f"tare at tick {reply['tick']}: {reply['reason']}; asking again")
     raise AssertionError(f"the F/T source fell silent in each of {HOLD_RETRIES} tare windows")
+
+
+def reset_granted(system: System) -> None:
+    """A reset, until the veto clears. One refused because an input was stale at that tick (a stall of
+    the loaded host; the supervisor says so in its last_error) is the fail-safe event retried, at most
+    HOLD_RETRIES times."""
+    for _ in range(HOLD_RETRIES):
+        client.reset(system.endpoint, system.cfg.robot.id)
+        with contextlib.suppress(AssertionError):
+            wait_until(system, lambda: not newest_limits(system).veto, 2.0, "the granted reset")
+            return
+        error = service_status(system, "supervisor")["last_error"]
+        assert "reset refused" in error and "stale_" in error, (error, story(system))
+        print(f"{error}; resetting again")
+    raise AssertionError(f"each of {HOLD_RETRIES} resets was refused for a stale input")
 
 
 @pytest.mark.parametrize("source", ["rtde", "can"])
@@ -92,7 +110,7 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         )
         assert np.array_equal(tel.ft_bias, done["bias_n"])
         assert controller_metrics(system)["ft_bias_y_n"] == done["bias_n"][1]
-        client.reset(ep, rid)
+        reset_granted(system)
         wait_until(system, lambda: running(system), 15.0, "RUNNING again (the 5 s unlock)")
         time.sleep(0.5)
         assert newest_limits(system).lifecycle == Lifecycle.RUNNING, story(system)
