@@ -10,12 +10,22 @@ from typing import Any, Protocol
 
 import can
 import numpy as np
+import serial
 
 from upaa.common.config import FtConfig
 from upaa.common.wire import can_frames as ft_can
 from upaa.common.wire.messages import RobotState
+from upaa.services.controller import protocol_bufsocket
 
 _DRAIN_MAX = 64  # frames request() takes at most before its SYNC (a babbling bus cannot hold it longer)
+
+
+def buffered_socket_url(url: str) -> str:
+    """socket://HOST:PORT as bufsocket://HOST:PORT, pyserial's socket port with a receive buffer
+    (protocol_bufsocket.py: python-can's slcan then costs two system calls per read, not two a byte)."""
+    if __package__ not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append(__package__)
+    return protocol_bufsocket.SCHEME + url[len("socket") :]
 
 
 class FtSource(Protocol):
@@ -95,6 +105,7 @@ class CanFtSource:
     ) -> None:
         if interface == "slcan" and channel.startswith("socket://"):
             bus_kwargs.setdefault("sleep_after_open", 0.0)  # no USB device to settle
+            channel = buffered_socket_url(channel)
         self.timeout_s = timeout_ms / 1000.0
         self.wait_s = self.timeout_s if wait_ms is None else wait_ms / 1000.0
         self.decoder = ft_can.FtCanDecoder(node_id)
