@@ -34,12 +34,28 @@ def newest_telemetry(system: System):
     return system.collector.telemetry[max(system.collector.telemetry)][0]
 
 
+def running_steadily(system: System, for_s: float) -> int:
+    """Wait until the system has been RUNNING with no new HOLD for for_s (holds come in bursts on a
+    loaded host, most often just after start-up); the holds so far."""
+    seen = {"since": time.monotonic(), "holds": -1}
+
+    def steady() -> bool:
+        lim = newest_limits(system)
+        if lim.lifecycle != Lifecycle.RUNNING or lim.holds != seen["holds"]:
+            seen.update(since=time.monotonic(), holds=lim.holds)
+        return time.monotonic() - seen["since"] >= for_s
+
+    wait_until(system, steady, 30.0, f"{for_s} s of RUNNING with no HOLD")
+    return seen["holds"]
+
+
 def refused_while_running(system: System) -> dict:
-    """The reply to a tare asked while RUNNING. A HOLD (a stall of the loaded host) between the look at
-    the lifecycle and the controller's tick is the one fail-safe event retried, at most HOLD_RETRIES
-    times: a tare in a HOLD is allowed, or cut short when RUNNING returns."""
+    """The reply to a tare asked after a second of RUNNING with no HOLD. A HOLD (a stall of the loaded
+    host) between the look at the lifecycle and the controller's tick is the one fail-safe event
+    retried, at most HOLD_RETRIES times: a tare in a HOLD is allowed, or cut short when RUNNING
+    returns. (A CI run met a HOLD with each of 3 tares asked 1-4 s after start-up, without the wait.)"""
     for _ in range(HOLD_RETRIES):
-        holds = newest_limits(system).holds
+        holds = running_steadily(system, 1.0)
         (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
         if reply["reason"] == RUNNING_REFUSAL:
             assert not reply["accepted"]
@@ -113,7 +129,10 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         reset_granted(system)
         wait_until(system, lambda: running(system), 15.0, "RUNNING again (the 5 s unlock)")
         time.sleep(0.5)
-        assert newest_limits(system).lifecycle == Lifecycle.RUNNING, story(system)
-        tel = newest_telemetry(system)
-        assert tel.running and np.all(np.abs(tel.w_ext) < 0.1), tel.w_ext  # the new bias is tared away
+        # a running tick (the newest telemetry may be one a HOLD stopped, the fail-safe event)
+        try:
+            tel = wait_until(system, lambda: (t := newest_telemetry(system)).running and t, 10.0, "running")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: {story(system)}") from None
+        assert np.all(np.abs(tel.w_ext) < 0.1), tel.w_ext  # the new bias is tared away
         assert speed(newest(system)[0]) < 1e-3  # so the still task holds still

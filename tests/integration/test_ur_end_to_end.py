@@ -11,10 +11,11 @@ event, the simulated UR's "program stopped (watchdog ...)", came before the test
 
 A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
 re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
-after 1-5 holds. So the lockstep reference replays the realtime run's holds with the
+after 1-5 holds. A push that held is retried, the other named event, at most PUSH_RETRIES times.
+The last attempt is compared as it is: the lockstep reference replays its holds with the
 supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
-(docs/faults.md). When the holds leave less than MIN_TRAVEL_M of push, the two cannot be told apart
-and the push is retried, the other named event. Every other failure fails.
+(docs/faults.md). That replay is close, not exact (a CI run: 0.101 m against a replay's 0.049 m
+after 2 holds), which is why a held push is retried first. Every other failure fails.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the
 BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
 PUSH_RETRIES = 3
-MIN_TRAVEL_M = 0.04  # a push shorter than this (many holds) cannot tell the two paths apart: retried
+MIN_TRAVEL_M = 0.04  # the reference moves the box at least this far (0.130 m with no hold)
 
 
 @contextlib.contextmanager
@@ -116,15 +117,11 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
                     status = robot_status(system)
                     held = replayed_holds(system, end, physics_clock=True)
                 child.stop()
-            why = "a watchdog stop" if watchdog_stops(child) else ""
-            if not why:
-                replay = cfg('robot.env="mujoco"', *SHORT, faults_set(held))
-                zenoh = run_distributed(replay, "lockstep").summary
-                why = f"{len(held)} HOLDs left {zenoh['box_travel_m']:.3f} m of push" if held else ""
-                why = why if zenoh["box_travel_m"] < MIN_TRAVEL_M else ""
+            why = "a watchdog stop" if watchdog_stops(child) else f"{len(held)} HOLDs" if held else ""
             if not why or attempt == PUSH_RETRIES:
                 break
             print(f"\npush: retry {attempt + 1} of {PUSH_RETRIES} after {why} (the host stalled robot-ur)")
+    zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT, faults_set(held)), "lockstep").summary
     assert not watchdog_stops(child), child.output()[-3000:]
     assert status is not None, child.output()[-3000:]
     travel = box_travel_at(child, t_end)
@@ -136,7 +133,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
     )
     assert not ur["vetoed"], ur["veto_reason"]  # a hold may come, a latched veto never
     assert not zenoh["vetoed"] and zenoh["holds"] == len(held), zenoh  # each hold replayed as one
-    assert zenoh["box_travel_m"] >= MIN_TRAVEL_M, why  # the positive control: the reference moves the box
+    assert zenoh["box_travel_m"] >= MIN_TRAVEL_M, held  # the positive control: the reference moves the box
     # In realtime, commands land a tick late or early by the host's load, and the ur_rtde path has one
     # more hop (RTDE registers, one 2 ms controller cycle); test_system.py holds a realtime Zenoh push to
     # 0.03 m of lockstep, and so is this one. Measured here: 1-2 mm with no hold; 1-8 mm with 1-3
