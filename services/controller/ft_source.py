@@ -17,8 +17,6 @@ from upaa.common.wire import can_frames as ft_can
 from upaa.common.wire.messages import RobotState
 from upaa.services.controller import protocol_bufsocket
 
-_DRAIN_MAX = 64  # frames request() takes at most before its SYNC (a babbling bus cannot hold it longer)
-
 
 def buffered_socket_url(url: str) -> str:
     """socket://HOST:PORT as bufsocket://HOST:PORT, pyserial's socket port with a receive buffer
