@@ -32,6 +32,7 @@ MODES = ("realtime", "lockstep")
 DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
 PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
 ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
+POLL_KEEP = 64  # samples a polled subscription holds between drains (128 ms of a 500 Hz stream)
 JSON = zenoh.Encoding("application/json")  # the replies to command queries: documents for a person
 MAX_QUERY = 4096  # bytes of a command query's payload (param set, tare) read at most
 
@@ -153,21 +154,53 @@ class Node:
         on_arrival, if given, then runs in Zenoh's callback thread: the realtime hot path uses it
         to answer without a hand-off to another thread.
         """
-        bad = self.bad.setdefault(key, RateLimitedLog(f"{self.service} {key}", log))
-        seq_of = seq_of or (lambda msg: msg.seq)
+        file = self._filer(key, cls, box, seq_of, **dims)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            t = time.monotonic()
-            msg = try_decode(cls, sample.payload, bad, **dims)
-            if msg is None:
-                return
-            att = sample.attachment
-            arrival = Arrival(msg, t, att.to_bytes().decode(errors="replace") if att else "")
-            box.put(seq_of(msg), arrival)
-            if on_arrival is not None:
+            arrival = file(sample, time.monotonic())
+            if arrival is not None and on_arrival is not None:
                 on_arrival(arrival)
 
         self._handles.append(self.session.declare_subscriber(key, on_sample))
+
+    def poll(self, key: str, cls: type, box: Mailbox, **dims: int) -> Callable[[float], int]:
+        """A subscription that its reader drains on its own clock: drain(since) files every sample that
+        arrived into box, as subscribe() does, and returns how many it filed.
+
+        The samples wait in a Zenoh ring channel of POLL_KEEP (the oldest are dropped first), so no
+        Python thread wakes and takes the GIL per sample (docs/performance.md, "CPU at 500 Hz").
+        Each is dated `since`, the reader's previous drain: it arrived after that, so its age errs
+        towards stale, by at most one of the reader's periods.
+        """
+        file = self._filer(key, cls, box, None, **dims)
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(POLL_KEEP))
+        self._handles.append(sub)
+        try_recv = sub.try_recv
+
+        def drain(since: float) -> int:
+            filed = 0
+            while (sample := try_recv()) is not None:
+                filed += file(sample, since) is not None
+            return filed
+
+        return drain
+
+    def _filer(self, key: str, cls: type, box: Mailbox, seq_of: Callable[[Any], int] | None,
+               **dims: int) -> Callable[[zenoh.Sample, float], Arrival | None]:  # fmt: skip
+        """sample, arrival time -> its Arrival, filed into box by seq; a bad payload is counted, None."""
+        bad = self.bad.setdefault(key, RateLimitedLog(f"{self.service} {key}", log))
+        seq_of = seq_of or (lambda msg: msg.seq)
+
+        def file(sample: zenoh.Sample, t: float) -> Arrival | None:
+            msg = try_decode(cls, sample.payload, bad, **dims)
+            if msg is None:
+                return None
+            att = sample.attachment
+            arrival = Arrival(msg, t, att.to_bytes().decode(errors="replace") if att else "")
+            box.put(seq_of(msg), arrival)
+            return arrival
+
+        return file
 
     def announce(self) -> None:
         """Declare the liveliness token and answer status queries (after the subscribers exist)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 
 from upaa.common.tick import M_AXES
 from upaa.common.wire.messages import Kill, Lifecycle, PPlus, Reset, RobotState, Telemetry, Veto
@@ -48,11 +49,15 @@ class SupervisorShell:
         k = node.keys
         self.limits = Replies(node.publisher(k.limits))
         self.server = Server(node, self.telemetry, self.lockstep_step, self.limits.resend)  # lockstep
-        lockstep = node.mode == "lockstep"
-        node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES,
-                       on_arrival=self.server.offer if lockstep else None)  # fmt: skip
-        node.subscribe(k.state, RobotState, self.states)
-        node.subscribe(k.p_plus, PPlus, self.p_plus, m=M_AXES)
+        if node.mode == "lockstep":
+            node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES, on_arrival=self.server.offer)
+            node.subscribe(k.state, RobotState, self.states)
+            node.subscribe(k.p_plus, PPlus, self.p_plus, m=M_AXES)
+            self.drains: tuple[Callable[[float], int], ...] = ()
+        else:  # realtime: drained on this loop's own clock, at each tick (Node.poll)
+            self.drains = (node.poll(k.telemetry, Telemetry, self.telemetry, m=M_AXES),
+                           node.poll(k.state, RobotState, self.states),
+                           node.poll(k.p_plus, PPlus, self.p_plus, m=M_AXES))  # fmt: skip
         node.subscribe(k.kill, Kill, self.kills, seq_of=lambda m: 0)
         node.subscribe(k.reset, Reset, self.resets, seq_of=lambda m: 0)
         self.put_veto = node.publisher(k.veto)
@@ -131,6 +136,8 @@ class SupervisorShell:
         while not self.node.stop.is_set():
             self.node.deadline_misses += clock.wait()
             pacer.tick()
+            for drain in self.drains:
+                drain(last)  # what arrived since the previous tick, dated at it: ages err towards stale
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
             dt = self.cfg.robot.dt_s

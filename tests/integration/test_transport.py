@@ -15,11 +15,13 @@ import pytest
 import zenoh
 
 from tests.integration import procs
+from upaa.common.config import load_config
 from upaa.common.wire import codec
 from upaa.common.wire.keys import Keys
 from upaa.common.wire.messages import Kill, Lifecycle, RobotState, Status
 from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config
+from upaa.services.shell.node import POLL_KEEP, Mailbox, Node
 
 pytestmark = pytest.mark.integration
 KEYS = Keys("itest")
@@ -210,3 +212,36 @@ def test_a_service_with_no_router_gives_up_with_one_line():
     assert done.returncode == 1, done.stderr
     assert f"no router at {endpoint} took this peer's link" in done.stderr.strip().splitlines()[-1]
     assert time.monotonic() - t0 < 40.0
+
+
+def test_a_polled_subscription_files_what_arrived_dated_at_the_previous_drain(router):
+    """Node.poll: nothing before a drain; then every valid sample in order, dated at `since`, the bad one
+    counted; past POLL_KEEP samples between drains the oldest go and the newest stays."""
+    cfg = load_config(overrides=[f'robot.id="{KEYS.robot_id}"'])
+    reader, writer = Node("supervisor", cfg, router, "realtime"), Node("robot", cfg, router, "realtime")
+    try:
+        box = Mailbox()
+        drain = reader.poll(KEYS.state, RobotState, box, n=6)
+        put = writer.publisher(KEYS.state)
+        deadline = time.monotonic() + 10
+        while not put.matching():
+            assert time.monotonic() < deadline, "the polled subscription never matched the publisher"
+            time.sleep(0.05)
+        for seq in range(3):
+            put(_state(seq))
+        writer.session.put(KEYS.state, b"\x93garbage")
+        time.sleep(0.5)
+        assert box.newest() is None  # samples wait in the channel until the reader drains
+        assert drain(12.5) == 3
+        assert [box.get(s).msg.seq for s in range(3)] == [0, 1, 2]
+        assert {box.get(s).t for s in range(3)} == {12.5} and box.get(0).zid == writer.zid
+        assert reader.bad[KEYS.state].count == 1
+        assert drain(13.0) == 0  # nothing new: the control
+        for seq in range(3, 3 + POLL_KEEP + 20):
+            put(_state(seq))
+        time.sleep(0.5)
+        assert drain(14.0) == POLL_KEEP
+        assert box.newest().msg.seq == 2 + POLL_KEEP + 20 and box.get(3) is None
+    finally:
+        writer.close()
+        reader.close()
