@@ -32,7 +32,6 @@ MODES = ("realtime", "lockstep")
 DEADLOCK_S = 10.0  # lockstep: a message this late (wall clock) aborts the run; it is never a veto
 PEERS_WAIT_S = 60.0  # how long a service waits for its peers to be READY
 ROUTER_WAIT_S = 10.0  # how long a peer may go without a router before it gives up
-POLL_KEEP = 64  # samples a polled subscription holds between drains (128 ms of a 500 Hz stream)
 JSON = zenoh.Encoding("application/json")  # the replies to command queries: documents for a person
 MAX_QUERY = 4096  # bytes of a command query's payload (param set, tare) read at most
 
@@ -163,27 +162,27 @@ class Node:
 
         self._handles.append(self.session.declare_subscriber(key, on_sample))
 
-    def poll(self, key: str, cls: type, box: Mailbox, **dims: int) -> Callable[[float], int]:
-        """A subscription that its reader drains on its own clock: drain(since) files every sample that
-        arrived into box, as subscribe() does, and returns how many it filed.
+    def poll(self, key: str, cls: type, box: Mailbox, **dims: int) -> Callable[[float], Arrival | None]:
+        """A subscription that its reader samples on its own clock: take(since) files the newest sample
+        that arrived since the last take into box, as subscribe() does, and returns its Arrival (None:
+        nothing new, or the newest was bad, which is counted).
 
-        The samples wait in a Zenoh ring channel of POLL_KEEP (the oldest are dropped first), so no
-        Python thread wakes and takes the GIL per sample (docs/performance.md, "CPU at 500 Hz").
-        Each is dated `since`, the reader's previous drain: it arrived after that, so its age errs
-        towards stale, by at most one of the reader's periods.
+        Zenoh keeps only the newest sample (a ring channel of one): the older ones are superseded and
+        never decoded, so after a stall the reader does not work off a backlog, and no Python thread
+        wakes and takes the GIL per sample (docs/performance.md, "CPU at 500 Hz"). The sample is dated
+        `since`, the reader's previous take: it arrived after that, so its age errs towards stale, by
+        at most one of the reader's periods.
         """
         file = self._filer(key, cls, box, None, **dims)
-        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(POLL_KEEP))
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         self._handles.append(sub)
         try_recv = sub.try_recv
 
-        def drain(since: float) -> int:
-            filed = 0
-            while (sample := try_recv()) is not None:
-                filed += file(sample, since) is not None
-            return filed
+        def take(since: float) -> Arrival | None:
+            sample = try_recv()
+            return None if sample is None else file(sample, since)
 
-        return drain
+        return take
 
     def _filer(self, key: str, cls: type, box: Mailbox, seq_of: Callable[[Any], int] | None,
                **dims: int) -> Callable[[zenoh.Sample, float], Arrival | None]:  # fmt: skip

@@ -53,9 +53,9 @@ class SupervisorShell:
             node.subscribe(k.telemetry, Telemetry, self.telemetry, m=M_AXES, on_arrival=self.server.offer)
             node.subscribe(k.state, RobotState, self.states)
             node.subscribe(k.p_plus, PPlus, self.p_plus, m=M_AXES)
-            self.drains: tuple[Callable[[float], int], ...] = ()
-        else:  # realtime: drained on this loop's own clock, at each tick (Node.poll)
-            self.drains = (node.poll(k.telemetry, Telemetry, self.telemetry, m=M_AXES),
+            self.takes: tuple[Callable[[float], Arrival | None], ...] = ()
+        else:  # realtime: the newest of each, taken on this loop's own clock, at each tick (Node.poll)
+            self.takes = (node.poll(k.telemetry, Telemetry, self.telemetry, m=M_AXES),
                            node.poll(k.state, RobotState, self.states),
                            node.poll(k.p_plus, PPlus, self.p_plus, m=M_AXES))  # fmt: skip
         node.subscribe(k.kill, Kill, self.kills, seq_of=lambda m: 0)
@@ -136,8 +136,8 @@ class SupervisorShell:
         while not self.node.stop.is_set():
             self.node.deadline_misses += clock.wait()
             pacer.tick()
-            for drain in self.drains:
-                drain(last)  # what arrived since the previous tick, dated at it: ages err towards stale
+            for take in self.takes:
+                take(last)  # the newest since the previous tick, dated at it: ages err towards stale
             now = time.monotonic()
             tel, state, pp = self.telemetry.newest(), self.states.newest(), self.p_plus.newest()
             dt = self.cfg.robot.dt_s

@@ -21,7 +21,7 @@ from upaa.common.wire.keys import Keys
 from upaa.common.wire.messages import Kill, Lifecycle, RobotState, Status
 from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config
-from upaa.services.shell.node import POLL_KEEP, Mailbox, Node
+from upaa.services.shell.node import Mailbox, Node
 
 pytestmark = pytest.mark.integration
 KEYS = Keys("itest")
@@ -214,14 +214,14 @@ def test_a_service_with_no_router_gives_up_with_one_line():
     assert time.monotonic() - t0 < 40.0
 
 
-def test_a_polled_subscription_files_what_arrived_dated_at_the_previous_drain(router):
-    """Node.poll: nothing before a drain; then every valid sample in order, dated at `since`, the bad one
-    counted; past POLL_KEEP samples between drains the oldest go and the newest stays."""
+def test_a_polled_subscription_takes_the_newest_sample_dated_at_the_previous_take(router):
+    """Node.poll: nothing before a take; then only the newest of what arrived, dated at `since` (the
+    older ones are never decoded); a bad newest sample is counted and files nothing."""
     cfg = load_config(overrides=[f'robot.id="{KEYS.robot_id}"'])
     reader, writer = Node("supervisor", cfg, router, "realtime"), Node("robot", cfg, router, "realtime")
     try:
         box = Mailbox()
-        drain = reader.poll(KEYS.state, RobotState, box, n=6)
+        take = reader.poll(KEYS.state, RobotState, box, n=6)
         put = writer.publisher(KEYS.state)
         deadline = time.monotonic() + 10
         while not put.matching():
@@ -229,19 +229,16 @@ def test_a_polled_subscription_files_what_arrived_dated_at_the_previous_drain(ro
             time.sleep(0.05)
         for seq in range(3):
             put(_state(seq))
+        time.sleep(0.5)
+        assert box.newest() is None  # the sample waits in the channel until the reader takes it
+        arrival = take(12.5)
+        assert arrival is not None and (arrival.msg.seq, arrival.t, arrival.zid) == (2, 12.5, writer.zid)
+        assert box.count == 1 and box.get(0) is None and box.get(1) is None  # superseded, never decoded
+        assert take(13.0) is None and box.count == 1  # nothing new: the control
         writer.session.put(KEYS.state, b"\x93garbage")
         time.sleep(0.5)
-        assert box.newest() is None  # samples wait in the channel until the reader drains
-        assert drain(12.5) == 3
-        assert [box.get(s).msg.seq for s in range(3)] == [0, 1, 2]
-        assert {box.get(s).t for s in range(3)} == {12.5} and box.get(0).zid == writer.zid
-        assert reader.bad[KEYS.state].count == 1
-        assert drain(13.0) == 0  # nothing new: the control
-        for seq in range(3, 3 + POLL_KEEP + 20):
-            put(_state(seq))
-        time.sleep(0.5)
-        assert drain(14.0) == POLL_KEEP
-        assert box.newest().msg.seq == 2 + POLL_KEEP + 20 and box.get(3) is None
+        assert take(14.0) is None and reader.bad[KEYS.state].count == 1
+        assert box.newest().msg.seq == 2 and box.newest().t == 12.5
     finally:
         writer.close()
         reader.close()
