@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from upaa.services.bench.host import busy_loops, stop
@@ -29,10 +30,12 @@ def soak_config(args: argparse.Namespace):
     return load_config(args.config, [*SOAK_SETS, f"task.duration_s={args.duration}", *args.sets])
 
 
-def soak_phase(cfg, label: str, warm_s: float) -> dict[str, Any]:
+def soak_phase(cfg, label: str, warm_s: float, on_end: Callable[[], None] = lambda: None) -> dict[str, Any]:
     """One realtime run to its end (or its veto), with a progress line; the figures of the phase.
 
-    RSS growth is measured from warm_s into the run (start-up allocations are not growth) to its end."""
+    RSS growth is measured from warm_s into the run (start-up allocations are not growth) to its end.
+    on_end runs as soon as the run has ended, before the summary is built (the busy loops stop there:
+    beside them the summary of a 10-minute phase took over 10 minutes)."""
     from upaa.services.runs.distributed import System
     from upaa.services.runs.progress import ProgressLine
     from upaa.services.shell.procstat import ProcessWindow
@@ -47,6 +50,7 @@ def soak_phase(cfg, label: str, warm_s: float) -> dict[str, Any]:
             line(k, n_max, fields)
 
         end = system.wait_for_end(progress)
+        on_end()
         growth, rss_s = rss.rss_growth_mb(), rss.elapsed_s()
         line.done()
         print(f"soak {label}: the run ended at tick {end}; building its summary", file=sys.stderr, flush=True)
@@ -119,7 +123,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     alone = soak_phase(cfg, "alone", warm_s)
     loops = busy_loops(len(os.sched_getaffinity(0)))
     try:
-        busy = soak_phase(cfg, "every core busy", warm_s)
+        busy = soak_phase(cfg, "every core busy", warm_s, on_end=lambda: stop(loops))
     finally:
         stop(loops)
     rows = phase_rows(alone, True) + phase_rows(busy, False)
