@@ -48,9 +48,11 @@ def test_upaa_up_waits_at_a_kill_and_the_push_goes_on_after_a_reset(tmp_path) ->
     try:
         up.wait_for_line(r"^upaa up: router on tcp/127\.0\.0\.1:\d+$", timeout_s=120)
         box0 = wait_for(lambda: box(ep), 60.0, "the robot", up)  # at rest before RUNNING
-        tel = wait_for(lambda: (t := newest(ep, "controller/telemetry")) and t["tau_s"] > 1.2 and t, 60.0,
-                       "the push", up)  # fmt: skip
-        assert tel["running"] and tel["tau_s"] < 2.7, tel  # mid-push: 3 s of task time in all
+        # a running tick mid-push: a HOLD (the named fail-safe event) freezes the task clock and
+        # sends telemetry with running false, so the test waits it out rather than reading one tick
+        tel = wait_for(lambda: (t := newest(ep, "controller/telemetry")) and t["tau_s"] > 1.2 and t["running"]
+                       and t, 60.0, "the push", up)  # fmt: skip
+        assert tel["tau_s"] < 2.7, {k: tel[k] for k in ("seq", "tau_s", "running")}  # 3 s of task time in all
         client.kill(ep, "r0", reason="test")
         veto = up.wait_for_line(VETO_LINE, timeout_s=10)
         assert veto.group(1) == "kill", up.output()
