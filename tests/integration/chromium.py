@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import select
 import shutil
 import subprocess
 import tempfile
@@ -62,7 +63,7 @@ class Chromium:
             msg["sessionId"] = session
         os.write(self._to_child, json.dumps(msg).encode() + b"\0")
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        while True:
             while b"\0" in self._buf:
                 raw, self._buf = self._buf.split(b"\0", 1)
                 reply = json.loads(raw)
@@ -72,6 +73,10 @@ class Chromium:
                     if "error" in reply:
                         raise RuntimeError(f"{method}: {reply['error']}")
                     return reply["result"]
+                # a reply to an earlier call that timed out is dropped
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._from_child], [], [], left)[0]:
+                break
             chunk = os.read(self._from_child, 1 << 20)
             if not chunk:
                 raise RuntimeError(f"chromium exited during {method}")
@@ -96,10 +101,16 @@ class Chromium:
         return out
 
     def wait_for(self, session: str, expression: str, timeout_s: float) -> bool:
-        """Until the JavaScript expression is true in the tab (polled each second); False at timeout_s."""
+        """Until the JavaScript expression is true in the tab (polled each second); False at timeout_s.
+        An evaluation waits for the page's main thread, which compiling the page's code can hold for
+        a minute on busy cores: each one may take what is left of timeout_s."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            reply = self.call("Runtime.evaluate", {"expression": expression, "returnByValue": True}, session)
+        params = {"expression": expression, "returnByValue": True}
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                reply = self.call("Runtime.evaluate", params, session, timeout_s=left)
+            except TimeoutError:
+                return False
             if reply.get("result", {}).get("value") is True:
                 return True
             time.sleep(1.0)

@@ -182,8 +182,9 @@ def test_a_headless_chromium_opens_the_viewer_during_a_run_and_shows_the_plots(t
         try:
             view.attach(session, cfg.robot.id)
             tab = browser.open(view.url)
+            opened = time.monotonic()
             started = browser.wait_for(tab, APP_STARTED, VIEWER_LOAD_S)
-            print(f"viewer started: {started}", flush=True)
+            print(f"viewer started: {started} after {time.monotonic() - opened:.0f} s", flush=True)
             counts, deadline = [], time.monotonic() + DRAW_S
             while not counts or (counts[-1] <= PLOT_COLOURS and time.monotonic() < deadline):
                 time.sleep(5.0)  # it connects, receives and draws: welcome page first, then the plots
