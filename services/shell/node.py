@@ -376,7 +376,8 @@ class Replies:
 
     def remember(self, seq: int, answer: Any) -> None:
         self._sent[seq] = answer
-        self._sent.pop(seq - self.keep, None)
+        if len(self._sent) > self.keep:  # the oldest one: realtime seqs may skip, so not seq - keep
+            del self._sent[next(iter(self._sent))]
 
     def send(self, seq: int, answer: Any) -> None:
         self.remember(seq, answer)

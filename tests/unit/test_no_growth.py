@@ -1,4 +1,5 @@
-"""The controller core allocates nothing that grows: tracemalloc growth <= 64 KiB over 10^5 ticks."""
+"""Nothing grows with the run: the controller core (tracemalloc growth <= 64 KiB over 10^5 ticks), the
+services' answers kept for re-sending."""
 
 import gc
 import time
@@ -10,6 +11,7 @@ from upaa.common.config import load_config
 from upaa.common.model.kinematics import CartesianKinematics
 from upaa.common.wire.messages import Lifecycle, Limits, RobotState
 from upaa.services.controller.core import ControllerCore
+from upaa.services.shell.node import Replies
 
 TICKS = 100_000
 WARMUP = 2_000  # tare, start-up and the first caches, before the baseline is taken
@@ -54,3 +56,17 @@ def test_controller_core_does_not_grow_over_1e5_ticks():
     assert core.started and core.tau > 10.0  # it ran: the task clock advanced, the push went on
     growth = now - base
     assert growth <= BUDGET_B, f"grew {growth} B over {TICKS} ticks ({elapsed:.0f} s)"
+
+
+def test_the_answers_kept_for_resending_stay_bounded_when_seqs_skip():
+    """Realtime, a tick's input may never come (a stall): every third seq is skipped here. Before, each
+    skipped seq left one answer behind for good (it was dropped only at exactly seq + keep)."""
+    sent: list[int] = []
+    replies = Replies(sent.append, keep=8)
+    answered = [k for k in range(30_000) if k % 3]
+    for k in answered:
+        replies.send(k, k)
+    assert len(replies._sent) == 8
+    for k in answered[-8:] + answered[:8]:
+        replies.resend(k)
+    assert sent[len(answered) :] == answered[-8:]  # the newest 8 are sent again, the old ones are gone
