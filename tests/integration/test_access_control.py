@@ -8,7 +8,6 @@ import stat
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +35,6 @@ OLD_PASSWORDS = {
     "operator": "dev-only-operator-CHANGE-ME",
     "observer": "dev-only-observer-CHANGE-ME",
 }
-STARTUP_ATTEMPTS = 3  # a start-up that a stall's stale_* veto interrupts is tried again, at most this often
 # Holding still while RUNNING: every speedj the robot obeys would show as motion. The shipped limits:
 # a stall of the host may bring a HOLD, which re-arms by itself; a latched stale_* veto fails the test.
 STILL_TASK = ['robot.env="pointmass"', "task.speed=0.0", "task.duration_s=600"]
@@ -194,29 +192,19 @@ def test_a_peer_without_credentials_is_isolated(secure_router):
 
 
 def settled_secure_system(settle_s: float = 3.0) -> System:
-    """A started secure system that is RUNNING and then held settle_s without a veto, or an error.
+    """A started secure system that is RUNNING and then held settle_s, at the shipped limits.
 
-    Only the named fail-safe event is retried: a start-up that a stall of the host latched into a
-    stale_* veto (every message takes two router hops) is tried again with a fresh system, at most
-    STARTUP_ATTEMPTS times in all, and every retry is reported as a warning. Any other veto fails.
+    A stall of the host may bring a HOLD, which re-arms by itself; any latched veto, a stale_* one
+    included, fails: nothing is retried.
     """
-    stale: list[str] = []
-    while True:
-        system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
-        try:
-            veto = _start_and_settle(system, settle_s)
-        except BaseException:
-            system.close()
-            raise
-        if veto is None:
-            if stale:
-                warnings.warn(f"secure start-up retried {len(stale)} time(s) after {stale}", stacklevel=2)
-            return system
+    system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
+    try:
+        veto = _start_and_settle(system, settle_s)
+        assert veto is None, f"the secure system latched a {veto!r} veto at start-up"
+    except BaseException:
         system.close()
-        assert veto.startswith("stale_"), f"the secure system latched a {veto!r} veto at start-up"
-        stale.append(veto)
-        print(f"secure start-up attempt {len(stale)} latched {veto!r}; retrying")
-        assert len(stale) < STARTUP_ATTEMPTS, f"every secure start-up latched a stale_* veto: {stale}"
+        raise
+    return system
 
 
 def _start_and_settle(system: System, settle_s: float) -> str | None:
