@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from upaa.services.bench.host import busy_loops, stop
+from upaa.services.bench.host import busy_loops, steal_ms, stop
 from upaa.services.bench.stats import row
 
 SOAK_SETS = (  # back and forth over the table (the arm reaches less than a metre); a tank for 10 min
@@ -41,6 +41,7 @@ def soak_phase(cfg, label: str, warm_s: float, on_end: Callable[[], None] = lamb
     from upaa.services.shell.procstat import ProcessWindow
 
     line = ProgressLine(f"soak {label}")
+    steal0_ms = steal_ms()
     with System(cfg, "realtime") as system:
         rss = ProcessWindow(system.procs.pids)
 
@@ -51,10 +52,10 @@ def soak_phase(cfg, label: str, warm_s: float, on_end: Callable[[], None] = lamb
 
         end = system.wait_for_end(progress)
         on_end()
-        growth, rss_s = rss.rss_growth_mb(), rss.elapsed_s()
+        growth, rss_s, stolen_ms = rss.rss_growth_mb(), rss.elapsed_s(), steal_ms() - steal0_ms
         line.done()
         print(f"soak {label}: the run ended at tick {end}; building its summary", file=sys.stderr, flush=True)
-        result = system.result(end)
+        result = system.result(end, stop_first=True)
     s = result.summary
     return {
         "label": label,
@@ -71,6 +72,7 @@ def soak_phase(cfg, label: str, warm_s: float, on_end: Callable[[], None] = lamb
         "cpu_percent": s["cpu_percent"],
         "rss_growth_mb": growth if rss_s > 0 else {},
         "box_travel_m": s["box_travel_m"],
+        "steal_ms": stolen_ms,  # the host's time taken from this VM over the phase (all CPUs)
     }
 
 
@@ -94,9 +96,10 @@ def phase_rows(p: dict[str, Any], alone: bool) -> list[dict]:
             f"deadline misses while RUNNING ({name})",
             miss,
             f"<= {MISS_TARGET:g}" if alone else "",
-            miss <= MISS_TARGET if alone else None,
+            miss <= MISS_TARGET if alone and miss is not None else None,  # None: the robot did not answer
         ),  # fmt: skip
         row(f"missed ticks outside RUNNING ({name})", p["startup_missed_ticks"], "", unit="count"),
+        row(f"steal time ({name})", p["steal_ms"], "diagnostic: the host's, not the guest's", unit="ms"),
     ]
     rows += [
         row(f"e2e {q} ({name})", p["e2e_latency_us"].get(q), "", unit="us") for q in ("p50", "p99", "p99.9")

@@ -262,8 +262,19 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     return RunResult(summary, data, tuple(digests))
 
 
-def latency_fields(m: dict[str, float]) -> dict[str, Any]:
-    """The robot's deadline figures: misses while RUNNING as a ratio, the others (start-up, HOLD) counted."""
+def first_status(session: zenoh.Session, key: str, timeout_s: float) -> Status | None:
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return codec.decode(Status, reply.ok.payload)
+    return None
+
+
+def latency_fields(m: dict[str, float] | None) -> dict[str, Any]:
+    """The robot's deadline figures: misses while RUNNING as a ratio, the others (start-up, HOLD) counted;
+    all None if the robot did not answer (unknown, never a zero)."""
+    if m is None:
+        return {"deadline_miss_ratio": None, "startup_missed_ticks": None,
+                "e2e_latency_us": dict.fromkeys(("p50", "p99", "p99.9", "max"))}  # fmt: skip
     running = m.get("running_misses", 0.0)
     return {
         "deadline_miss_ratio": running / max(m.get("running_ticks", 0.0), 1.0),
@@ -381,17 +392,15 @@ class System:
         return next(c for c in self.children if c.name == name)
 
     def status(self, service: str, timeout_s: float = 1.0) -> Status | None:
-        for reply in self.session.get(self.keys.status(service), timeout=timeout_s):
-            if reply.ok is not None:
-                return codec.decode(Status, reply.ok.payload)
-        if self.secure:  # seen after a secure push: the collector's session gets no reply, a new one does
-            auth = self.credentials("observer").usrpwd()
-            fresh = zenoh_config.build("client", connect=[self.endpoint], usrpwd=auth)
-            with zenoh_config.session(fresh) as s:
-                for reply in s.get(self.keys.status(service), timeout=timeout_s):
-                    if reply.ok is not None:
-                        return codec.decode(Status, reply.ok.payload)
-        return None
+        """The service's status reply, or None. Asked on the collector's session, then on a fresh one:
+        a collector behind its samples (a busy machine) gets the reply only after them, as seen after a
+        secure push and beside busy cores; a fresh session has its own link."""
+        found = first_status(self.session, self.keys.status(service), timeout_s)
+        if found is not None:
+            return found
+        auth = self.credentials("observer").usrpwd() if self.secure else None
+        with zenoh_config.session(zenoh_config.build("client", connect=[self.endpoint], usrpwd=auth)) as s:
+            return first_status(s, self.keys.status(service), timeout_s)
 
     def check_alive(self) -> None:
         dead = [c for c in self.children if not c.alive()]
@@ -427,16 +436,20 @@ class System:
                 progress(max(self.collector.telemetry), n_max, self.collector.progress_fields())
             time.sleep(0.2)
 
-    def result(self, end: int) -> RunResult:
+    def result(self, end: int, stop_first: bool = False) -> RunResult:
+        """The run's result up to tick end. stop_first: the services are stopped once their own figures
+        are in, so that they do not compete with the build (minutes for a 10-minute run)."""
         cpu = self.procs.percent() if self.procs else {}
         status = self.status("robot", 2.0)
-        extra = latency_fields(status.metrics if status else {})
+        extra = latency_fields(status.metrics if status else None)
         extra.update(self.hold_fields(), cpu_percent=cpu)
         veto = self.collector.veto()
         extra["veto_reason"] = veto.veto_reason if veto else ""
         extra["veto_tick"] = veto.seq if veto else -1
         extra["veto_robot_tick"] = veto.basis_seq if veto else -1  # the robot tick the veto judged
         extra["vetoes"] = list(self.collector.vetoes)
+        if stop_first:
+            self.close()
         result = build_result(self.collector, end, extra)
         result.summary["vetoed"] = result.summary["vetoed"] or veto is not None
         return result

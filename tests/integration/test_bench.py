@@ -56,10 +56,11 @@ def test_bench_soak_runs_both_phases_and_reports_every_figure(tmp_path):
         assert set(phase["cpu_percent"]) == {"router", "robot", "controller", "supervisor", "estimator",
                                              "recorder"}  # fmt: skip
         assert set(phase["rss_growth_mb"]) == set(phase["cpu_percent"])
-        assert phase["e2e_latency_us"]["p50"] > 0.0 and phase["holds"] >= 0
+        assert phase["e2e_latency_us"]["p50"] > 0.0 and phase["holds"] >= 0 and phase["steal_ms"] >= 0.0
     measures = {r["measure"] for r in result["rows"]}
     assert {"latched vetoes (alone)", "latched vetoes (every core busy)", "CPU total (alone)",
-            "RSS growth robot (alone)", "deadline misses while RUNNING (alone)"} <= measures  # fmt: skip
+            "RSS growth robot (alone)", "deadline misses while RUNNING (alone)",
+            "steal time (every core busy)"} <= measures  # fmt: skip
 
 
 def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
