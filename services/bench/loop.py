@@ -176,6 +176,12 @@ def loop_run(cfg, lowlatency: bool, profile_dir: Path | None = None, view: bool 
     }
 
 
+def miss_ratio(run: dict[str, Any]) -> float:
+    """The run's deadline miss ratio; NaN if the robot did not answer its status query (None)."""
+    miss = run["deadline_miss_ratio"]
+    return float("nan") if miss is None else miss
+
+
 def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[dict]:
     m, c, name = (
         run["robot"],
@@ -186,8 +192,7 @@ def loop_rows(run: dict[str, Any], floor: dict[str, Any], min_s: float) -> list[
     hop_p50 = floor["one_hop"]["p50_us"]
     p50, p99, p999 = (m.get(f"e2e_{q}_us", float("nan")) for q in ("p50", "p99", "p99.9"))
     ratio = p50 / (2.0 * hop_p50)
-    miss = run["deadline_miss_ratio"]
-    miss = float("nan") if miss is None else miss  # None: the robot did not answer its status query
+    miss = miss_ratio(run)
     ok_run = run["sim_time_s"] >= min_s and not run["vetoed"]
     rows = [
         row(
@@ -249,8 +254,7 @@ def view_rows(bare: dict[str, Any], viewed: dict[str, Any]) -> list[dict]:
     targets (its own rows); these say by how much it moved them."""
     name, shown = tag(bare["lowlatency"]), viewed["view_shown"]
     p99, p99_v = (r["robot"].get("e2e_p99_us", float("nan")) for r in (bare, viewed))
-    miss, miss_v = (float("nan") if r["deadline_miss_ratio"] is None else r["deadline_miss_ratio"]
-                    for r in (bare, viewed))  # fmt: skip
+    miss, miss_v = miss_ratio(bare), miss_ratio(viewed)
     seen = f"{shown.get('shown', 0)} / {shown.get('received', 0)}"
     return [
         row(f"loop e2e p99, with view - without ({name})", p99_v - p99, "reference", unit="us"),
