@@ -46,8 +46,14 @@ class TareOutcome(NamedTuple):
     bias_n: tuple[float, ...]  # the tare subtracted from the F/T wrench after it [N]
 
 
-RUNNING_REFUSAL = "the system is RUNNING (pushing): tare only while not RUNNING or during a HOLD"
-SILENT_REFUSAL = "the F/T source went silent during the tare window: the old tare stays"
+RUNNING_REFUSAL = (
+    "the run is under way (RUNNING, or a HOLD it resumes from by itself): tare while vetoed (upaa kill) "
+    "or before the run"
+)
+SILENT_REFUSAL = (
+    "the F/T source stayed silent longer than supervisor.hold_max_ms in the tare window: the old tare stays"
+)
+SILENT_AT_ONCE = "the F/T source is silent: nothing to tare on"
 
 
 class ControllerCore:
@@ -84,6 +90,8 @@ class ControllerCore:
         self.params = LiveParams(cfg, "controller")  # `upaa param set` and --param-at, at tick boundaries
         self.param_tick = -1  # the tick of the newest live parameter change
         self.reanchors = 0  # RUNNING ticks on which the arm had not followed (max_track_err_m)
+        self.resuming = False  # in a HOLD, or re-arming from one: the run goes on by itself
+        self._tare_silent_ticks = 0  # consecutive ticks of a silent F/T source in a tare window
 
     @classmethod
     def for_robot(cls, cfg: Config) -> ControllerCore:
@@ -104,9 +112,18 @@ class ControllerCore:
         self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
 
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
-        """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
-        x_d = reference_at(self.cfg.task, self.origin, self.tau).x_d
-        self.origin = self.origin + (p_meas - x_d)
+        """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there.
+
+        Once the task has begun (a HOLD, a veto), the task clock first moves back by the lead x_d had
+        along the task axis, so that x_d restarts on the same path and the push still ends where it
+        was planned to; the origin takes up the rest (the lead across the axis, a turn of a triangle)."""
+        ref = reference_at(self.cfg.task, self.origin, self.tau)
+        v = float(ref.xdot_d[self.cfg.task.axis])
+        if self.started and v != 0.0:
+            lead_s = (float(ref.x_d[self.cfg.task.axis]) - float(p_meas[self.cfg.task.axis])) / v
+            self.tau = max(0.0, self.tau - lead_s)
+            ref = reference_at(self.cfg.task, self.origin, self.tau)
+        self.origin = self.origin + (p_meas - ref.x_d)
         self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
         if not self.started:
             self.r_des = r_meas.copy()
@@ -118,15 +135,17 @@ class ControllerCore:
             self.configure(changed)
         w_meas = state.actual_TCP_force[:M_AXES]
         running = limits.lifecycle == Lifecycle.RUNNING and not limits.veto and not ft_stale
+        active = limits.lifecycle in (Lifecycle.RUNNING, Lifecycle.HOLD) and not limits.veto
+        if active or limits.veto:
+            self.resuming = active and limits.lifecycle == Lifecycle.HOLD
         if self.tare_requests != self._tares_taken:
             self._tares_taken = self.tare_requests
-            self._begin_tare(state.seq, running, ft_stale)
-        if ft_stale and self.ft.retaring:  # the held wrench is no measurement: no tare from it
-            self.ft.abort_retare()
-            self._end_tare(state.seq, SILENT_REFUSAL)
+            self._begin_tare(state.seq, active or self.resuming, ft_stale)
+        if self.ft.retaring:
+            self._tare_through_silence(state.seq, ft_stale)
         st = self.kin.evaluate(state.actual_q)  # the measured pose and the IK's Jacobian, once a tick
         if not running:
-            out = self._hold(state, limits, st, w_meas)
+            out = self._hold(state, limits, st, w_meas, ft_stale)
             return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
             self.started = True
@@ -151,21 +170,36 @@ class ControllerCore:
             self.origin = self.origin + (p_meas - self.adm.x)
             self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
 
-    def _begin_tare(self, k: int, running: bool, ft_stale: bool) -> None:
-        """`upaa tare` at tick k: refused while RUNNING or the sensor is silent; else the next
+    def _begin_tare(self, k: int, under_way: bool, ft_stale: bool) -> None:
+        """`upaa tare` at tick k: refused while the run is under way (RUNNING, or in a HOLD or re-arming
+        from one, when the tool may still touch the box) or the sensor is silent; else the next
         ft.tare_ticks samples make the new tare."""
-        if running or ft_stale:
-            self._end_tare(k, RUNNING_REFUSAL if running else "the F/T source is silent: nothing to tare on")
+        if under_way or ft_stale:
+            self._end_tare(k, RUNNING_REFUSAL if under_way else SILENT_AT_ONCE)
+        else:
+            self._tare_silent_ticks = 0
+            self.ft.begin_retare()
+
+    def _tare_through_silence(self, k: int, ft_stale: bool) -> None:
+        """The held wrench of a silent source is no measurement: the window starts again once the source
+        is fresh. Silent for longer than supervisor.hold_max_ms (a gap no HOLD would ride through), the
+        tare is refused and the old one stays."""
+        self._tare_silent_ticks = self._tare_silent_ticks + 1 if ft_stale else 0
+        if not ft_stale:
+            return
+        if 1e3 * self.dt * self._tare_silent_ticks > self.cfg.supervisor.hold_max_ms:
+            self.ft.abort_retare()
+            self._end_tare(k, SILENT_REFUSAL)
         else:
             self.ft.begin_retare()
 
     def _end_tare(self, k: int, refused: str = "") -> None:
         self.tare_outcome = TareOutcome(k, not refused, refused, tuple(float(v) for v in self.ft.tare))
 
-    def _hold(self, state, limits, st: KinState, w_meas) -> ControllerOutput:
+    def _hold(self, state, limits, st: KinState, w_meas, ft_stale: bool) -> ControllerOutput:
         """Not running: no task clock, no adaptation; follow the measured pose; tare the sensor."""
-        if self.ft.retaring:
-            if self.ft.add_retare_sample(w_meas):
+        if self.ft.retaring:  # a silent source's held wrench is no sample (_tare_through_silence)
+            if not ft_stale and self.ft.add_retare_sample(w_meas):
                 self._end_tare(state.seq)
         elif not self.started:
             self.ft.add_tare_sample(w_meas)
