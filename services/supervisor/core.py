@@ -62,6 +62,8 @@ class SupervisorCore:
         self._counter_fell = False  # the last telemetry's cumulative drawn_j or stored_j fell
         self._ft_silent = False  # the newest telemetry reports the F/T source silent
         self.reset_refused = ""  # the check that refused the last reset, "" when it was granted
+        self.reset_refused_tick = -1  # the tick of that refusal
+        self._reset_until_s: float | None = None  # a reset waiting out a stale input, until then
         self._floor_breach = False
         self._estimator_silent_s = 0.0
         self._p_plus_hold = self.p_plus.copy()
@@ -100,12 +102,8 @@ class SupervisorCore:
         blocker = (reason or self._still_failing(inp)) if self.vetoed else ""
         if reason and not self.vetoed:
             self._latch(k, reason)
-        elif inp.reset and self.vetoed:
-            self.reset_refused = blocker
-            if not blocker:
-                self.veto_reason, self._energy_gap_j, self._offered_excess_j = "", 0.0, 0.0
-                self.reset_ticks.append(k)
-                self._arm(self.cfg.ft.tare_ticks)
+        elif self.vetoed and (inp.reset or self._reset_until_s is not None):
+            self._decide_reset(k, blocker, inp.reset)
         self._advance_lifecycle(inp)
         limits = Limits(
             seq=k,
@@ -123,6 +121,23 @@ class SupervisorCore:
         self._history[k % HISTORY] = self.p_plus
         self._history_seq[k % HISTORY] = k
         return limits
+
+    def _decide_reset(self, k: int, blocker: str, asked: bool) -> None:
+        """A reset is granted at a tick where no check fails. One that meets a stale input waits for it
+        to be fresh for up to supervisor.hold_max_ms, the gap a HOLD rides through (a stall of the
+        host); any other failing check, or the wait running out, refuses it."""
+        if asked:
+            self._reset_until_s = self.now_s + 1e-3 * self.cfg.supervisor.hold_max_ms
+        if blocker.startswith("stale_") and self.now_s < self._reset_until_s:
+            return
+        self._reset_until_s = None
+        if blocker:
+            self.reset_refused, self.reset_refused_tick = blocker, k
+            return
+        self.reset_refused = ""
+        self.veto_reason, self._energy_gap_j, self._offered_excess_j = "", 0.0, 0.0
+        self.reset_ticks.append(k)
+        self._arm(self.cfg.ft.tare_ticks)
 
     def _arm(self, countdown: int) -> None:
         self.lifecycle, self.countdown = Lifecycle.ARMED, countdown

@@ -81,7 +81,7 @@ class SupervisorShell:
         self.limits.send(k, limits)
         self.params.publish_new()
         self.node.lifecycle, self.node.ticks = limits.lifecycle, k + 1
-        if inputs.reset and limits.veto:
+        if self.core.reset_refused_tick == k:
             self.node.last_error = f"reset refused at tick {k}: {self.core.reset_refused} still fails"
             log.warning("%s", self.node.last_error)
         if limits.veto and not was:

@@ -435,6 +435,47 @@ def test_reset_is_refused_while_an_input_is_still_stale():
     assert not run.step(ft_back, reset=True).veto  # every input fresh again
 
 
+def stale_vetoed_run() -> Run:
+    run = Run()
+    run.step(stale=frozenset({"state"}), stale_age_ms=S.hold_max_ms + 1)
+    assert run.sup.veto_reason == "stale_state"
+    return run
+
+
+HOLD_TICKS = round(S.hold_max_ms * 1e-3 / DT)  # the wait of a reset that meets a stale input
+
+
+def test_a_reset_that_meets_a_stale_input_is_granted_once_it_is_fresh_within_hold_max_ms():
+    run = stale_vetoed_run()
+    k0 = run.k
+    assert run.step(reset=True, stale=frozenset({"state"}), stale_age_ms=30.0).veto  # one asked: it waits
+    for _ in range(HOLD_TICKS - 2):  # a stall of the host: the state silent for most of the wait
+        assert run.step(stale=frozenset({"state"}), stale_age_ms=30.0).veto
+    assert run.sup.reset_refused_tick == -1
+    lim = run.step()  # fresh again: granted, with no second request
+    assert not lim.veto and lim.lifecycle == Lifecycle.ARMED and run.sup.reset_ticks == [run.k - 1]
+    assert run.k - 1 - k0 < HOLD_TICKS
+
+
+def test_a_reset_whose_input_stays_stale_longer_than_hold_max_ms_is_refused_and_not_granted_later():
+    run = stale_vetoed_run()
+    run.step(reset=True, stale=frozenset({"state"}), stale_age_ms=30.0)
+    for _ in range(HOLD_TICKS):
+        run.step(stale=frozenset({"state"}), stale_age_ms=30.0)
+    assert run.sup.reset_refused == "stale_state" and run.sup.reset_refused_tick == run.k - 1
+    for _ in range(10):  # fresh again, but the wait ran out: a person must ask again
+        assert run.step().veto
+    assert not run.step(reset=True).veto  # the positive control: asked again, granted
+
+
+def test_a_reset_that_meets_a_failing_check_is_refused_at_once():
+    run = Run()
+    run.step(kill=True)
+    run.step(kill=True, reset=True)
+    assert run.sup.reset_refused == "kill" and run.sup.reset_refused_tick == run.k - 1
+    assert run.step().veto  # nothing waits: the kill switch is no stall
+
+
 def test_reset_after_measured_power_waits_for_the_filter_to_see_the_robot_at_rest():
     run = Run()
     for _ in range(int(10 * S.power_filter_s / DT)):  # bounded: the filter crosses 3.2 W within 10 ms
