@@ -191,7 +191,8 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     sets = [*BASE, "task.distance=0.4"]
     c = load_config(overrides=[*sets, f'scenario.faults=["robot.lost_speedj@2+{LOST_S}"]'], controller="upaa")
     with System(c, "realtime") as system:
-        result = system.result(system.wait_for_end())
+        end = system.wait_for_end()
+        result = system.result(end)
         states = system.collector.state.copy()
         controller = system.status("controller", 1.0)
         system.check_alive()
@@ -201,7 +202,7 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
-    assert max(speed(states[k]) for k in states if k >= k1) <= catch_up_bound(sets, c)
+    assert max(speed(states[k]) for k in states if k1 <= k <= end) <= catch_up_bound(sets, c)  # in the run
 
 
 SLOW_FOR_S = 0.2  # controller.slow clears after this: its answers then lag about 100 ms
@@ -217,7 +218,8 @@ def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_th
         overrides=[*sets, f'scenario.faults=["controller.slow@2+{SLOW_FOR_S}"]'], controller="upaa"
     )
     with System(c, "realtime") as system:
-        result = system.result(system.wait_for_end())
+        end = system.wait_for_end()
+        result = system.result(end)
         states = system.collector.state.copy()
         holds = holds_after(system, -1)
         system.check_alive()
@@ -231,7 +233,8 @@ def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_th
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
     # re-armed from rest, bumpless: no catch-up at all (without the content age the watchdog stopped the
     # arm with no hold, the controller re-anchored, and the arm reached 0.2 m/s after; docs/faults.md)
-    assert max(speed(states[k]) for k in states if k >= k1) <= own_top_speed(sets)
+    # (up to the run's end: past it x_d stands still at the end and the arm closes its lead on the box)
+    assert max(speed(states[k]) for k in states if k1 <= k <= end) <= own_top_speed(sets)
 
 
 def catch_up_bound(sets: list[str], c) -> float:

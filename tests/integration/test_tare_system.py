@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import time
 
 import numpy as np
@@ -11,14 +10,13 @@ import pytest
 from tests.integration.realtime import cfg, newest, speed, story, wait_until
 from upaa.common import faults
 from upaa.common.wire.messages import Lifecycle
-from upaa.services.controller.core import RUNNING_REFUSAL, SILENT_REFUSAL
+from upaa.services.controller.core import RUNNING_REFUSAL
 from upaa.services.runs.distributed import System
 from upaa.services.shell import client
 
 pytestmark = pytest.mark.integration
 
 BIAS_AT_S = 30.0  # robot time [s] at which the sensor gains ft.bias's offset: after start-up, before the tare
-HOLD_RETRIES = 3
 CAN_LSB_N = 1.0 / 64.0  # the CAN frames' force resolution (docs/ft_can.md)
 
 
@@ -34,36 +32,13 @@ def newest_telemetry(system: System):
     return system.collector.telemetry[max(system.collector.telemetry)][0]
 
 
-def running_steadily(system: System, for_s: float) -> int:
-    """Wait until the system has been RUNNING with no new HOLD for for_s (holds come in bursts on a
-    loaded host, most often just after start-up); the holds so far."""
-    seen = {"since": time.monotonic(), "holds": -1}
-
-    def steady() -> bool:
-        lim = newest_limits(system)
-        if lim.lifecycle != Lifecycle.RUNNING or lim.holds != seen["holds"]:
-            seen.update(since=time.monotonic(), holds=lim.holds)
-        return time.monotonic() - seen["since"] >= for_s
-
-    wait_until(system, steady, 30.0, f"{for_s} s of RUNNING with no HOLD")
-    return seen["holds"]
-
-
 def refused_while_running(system: System) -> dict:
-    """The reply to a tare asked after a second of RUNNING with no HOLD. A HOLD (a stall of the loaded
-    host) between the look at the lifecycle and the controller's tick is the one fail-safe event
-    retried, at most HOLD_RETRIES times: a tare in a HOLD is allowed, or cut short when RUNNING
-    returns. (A CI run met a HOLD with each of 3 tares asked 1-4 s after start-up, without the wait.)"""
-    for _ in range(HOLD_RETRIES):
-        holds = running_steadily(system, 1.0)
-        (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
-        if reply["reason"] == RUNNING_REFUSAL:
-            assert not reply["accepted"]
-            return reply
-        wait_until(system, lambda: running(system), 10.0, "RUNNING after the HOLD")
-        assert newest_limits(system).holds > holds, f"neither refused nor in a HOLD: {reply}"
-        print(f"tare at tick {reply['tick']} met a HOLD ({reply['reason'] or 'accepted'}); asking again")
-    raise AssertionError(f"a HOLD met each of {HOLD_RETRIES} tares asked while RUNNING")
+    """The reply to a tare asked while RUNNING. A HOLD (a stall of the loaded host) may come between the
+    look at the lifecycle and the controller's tick: the run is still under way, and refused the same."""
+    wait_until(system, lambda: running(system), 10.0, "RUNNING")
+    (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
+    assert reply["reason"] == RUNNING_REFUSAL and not reply["accepted"], reply
+    return reply
 
 
 def service_status(system: System, service: str) -> dict:
@@ -74,30 +49,15 @@ def controller_metrics(system: System) -> dict:
     return service_status(system, "controller")["metrics"]
 
 
-def tare_while_vetoed(system: System) -> dict:
-    """The reply to a tare; one refused because the F/T source fell silent in its window (a stall of the
-    loaded host) is the fail-safe event retried, at most HOLD_RETRIES times."""
-    for _ in range(HOLD_RETRIES):
-        (reply,) = client.tare(system.endpoint, system.cfg.robot.id)
-        if reply["reason"] != SILENT_REFUSAL:
-            return reply
-        print(f"tare at tick {reply['tick']}: {reply['reason']}; asking again")
-    raise AssertionError(f"the F/T source fell silent in each of {HOLD_RETRIES} tare windows")
-
-
 def reset_granted(system: System) -> None:
-    """A reset, until the veto clears. One refused because an input was stale at that tick (a stall of
-    the loaded host; the supervisor says so in its last_error) is the fail-safe event retried, at most
-    HOLD_RETRIES times."""
-    for _ in range(HOLD_RETRIES):
-        client.reset(system.endpoint, system.cfg.robot.id)
-        with contextlib.suppress(AssertionError):
-            wait_until(system, lambda: not newest_limits(system).veto, 2.0, "the granted reset")
-            return
+    """One reset, granted. One that meets a stale input (a stall of the loaded host) waits for it to be
+    fresh, up to supervisor.hold_max_ms, in the supervisor: nothing here asks again."""
+    client.reset(system.endpoint, system.cfg.robot.id)
+    try:
+        wait_until(system, lambda: not newest_limits(system).veto, 5.0, "the granted reset")
+    except AssertionError as exc:
         error = service_status(system, "supervisor")["last_error"]
-        assert "reset refused" in error and "stale_" in error, (error, story(system))
-        print(f"{error}; resetting again")
-    raise AssertionError(f"each of {HOLD_RETRIES} resets was refused for a stale input")
+        raise AssertionError(f"{exc}: {error}; {story(system)}") from None
 
 
 @pytest.mark.parametrize("source", ["rtde", "can"])
@@ -115,7 +75,7 @@ def test_tare_is_refused_while_running_and_takes_a_new_bias_while_vetoed(source)
         wait_until(system, lambda: newest_limits(system).veto, 5.0, "the veto")
         # 1 s past the bias: the robot's clock is its wall clock, and its ticks may trail it after a stall
         wait_until(system, lambda: newest(system)[0].timestamp > BIAS_AT_S + 1.0, 10.0, "the bias")
-        done = tare_while_vetoed(system)
+        (done,) = client.tare(ep, rid)  # a stall of the sensor shorter than a HOLD's restarts its window
         assert done["accepted"] and done["source"] == source, done
         assert np.allclose(done["bias_n"], faults.FT_BIAS_N, atol=CAN_LSB_N), (
             done,

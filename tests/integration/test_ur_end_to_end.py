@@ -6,16 +6,14 @@ the same push through the Zenoh stand-in in lockstep: that one is deterministic 
 in-process run, test_system.py), where a realtime one on a loaded host varies by its HOLDs.
 
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
-Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
-event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to.
+Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated UR's
+"program stopped (watchdog ...)", came before the test meant it to, and prints each retry.
 
-A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
-re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
-after 1-5 holds. A push that held is retried, the other named event, at most PUSH_RETRIES times.
-The last attempt is compared as it is: the lockstep reference replays its holds with the
-supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
-(docs/faults.md). That replay is close, not exact (a CI run: 0.101 m against a replay's 0.049 m
-after 2 holds), which is why a held push is retried first. Every other failure fails.
+A realtime push may hold (a stale input stopped the arm; the run re-armed by itself). It is not
+retried: the push is compared as it is with the lockstep reference, which replays its holds with
+the supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
+(docs/faults.md). After a hold x_d goes on along the planned path (docs/architecture.md, HOLD), so
+a hold costs the push only the time the box stood still, and the replay agrees to a few mm.
 """
 
 from __future__ import annotations
@@ -53,7 +51,6 @@ SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 1
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
 BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
-PUSH_RETRIES = 3
 MIN_TRAVEL_M = 0.04  # the reference moves the box at least this far (0.130 m with no hold)
 
 
@@ -108,7 +105,7 @@ def attempts(what: str) -> Iterator[int]:
 def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds(tmp_path: Path) -> None:
     c = cfg(*UR, *SHORT)
     with ur_ports():
-        for attempt in range(1 + PUSH_RETRIES):
+        for attempt in attempts("push"):
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     end = system.wait_for_end()
@@ -117,10 +114,8 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
                     status = robot_status(system)
                     held = replayed_holds(system, end, physics_clock=True)
                 child.stop()
-            why = "a watchdog stop" if watchdog_stops(child) else f"{len(held)} HOLDs" if held else ""
-            if not why or attempt == PUSH_RETRIES:
+            if not watchdog_stops(child) or attempt == RETRIES:
                 break
-            print(f"\npush: retry {attempt + 1} of {PUSH_RETRIES} after {why} (the host stalled robot-ur)")
     zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT, faults_set(held)), "lockstep").summary
     assert not watchdog_stops(child), child.output()[-3000:]
     assert status is not None, child.output()[-3000:]
