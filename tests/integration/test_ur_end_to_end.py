@@ -6,14 +6,17 @@ the same push through the Zenoh stand-in in lockstep: that one is deterministic 
 in-process run, test_system.py), where a realtime one on a loaded host varies by its HOLDs.
 
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
-Each test retries, at most RETRIES times, only when that named fail-safe event, the simulated UR's
-"program stopped (watchdog ...)", came before the test meant it to, and prints each retry.
+Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
+event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to.
 
-A realtime push may hold (a stale input stopped the arm; the run re-armed by itself). It is not
-retried: the push is compared as it is with the lockstep reference, which replays its holds with
-the supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
-(docs/faults.md). After a hold x_d goes on along the planned path (docs/architecture.md, HOLD), so
-a hold costs the push only the time the box stood still, and the replay agrees to a few mm.
+A realtime push may hold (a stale input stopped the arm; the run re-armed by itself). After a hold
+x_d goes on along the planned path (docs/architecture.md, HOLD), so the push runs longer by the lead
+it gave back, and its box travel differs from an unheld push's (0.191 m after 5 holds in a CI run,
+against 0.130 m). The lockstep reference replays the holds with the supervisor.stale_state fault,
+one window per hold, at the times of the UR's clock they judged (docs/faults.md). That replay is
+close, not exact: the same CI run's replay gave 0.117 m, at 26 % deadline misses in realtime. So a
+push that held is retried, the other named event, at most PUSH_RETRIES times, and the last attempt
+is compared as it is. Every other failure fails.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ SHORT = ["task.distance=0.3"]  # 3 s of push at 0.1 m/s: the full 1.57 m takes 1
 LONG = ["task.back_and_forth=true", "task.duration_s=60"]  # under way while the kill and reset happen
 BOX_LINE = re.compile(r"box at t=([\d.]+) s: travel (-?[\d.]+) m")
 RETRIES = 2
+PUSH_RETRIES = 3
 MIN_TRAVEL_M = 0.04  # the reference moves the box at least this far (0.130 m with no hold)
 
 
@@ -105,7 +109,7 @@ def attempts(what: str) -> Iterator[int]:
 def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds(tmp_path: Path) -> None:
     c = cfg(*UR, *SHORT)
     with ur_ports():
-        for attempt in attempts("push"):
+        for attempt in range(1 + PUSH_RETRIES):
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     end = system.wait_for_end()
@@ -114,8 +118,10 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
                     status = robot_status(system)
                     held = replayed_holds(system, end, physics_clock=True)
                 child.stop()
-            if not watchdog_stops(child) or attempt == RETRIES:
+            why = "a watchdog stop" if watchdog_stops(child) else f"{len(held)} HOLDs" if held else ""
+            if not why or attempt == PUSH_RETRIES:
                 break
+            print(f"\npush: retry {attempt + 1} of {PUSH_RETRIES} after {why} (the host stalled robot-ur)")
     zenoh = run_distributed(cfg('robot.env="mujoco"', *SHORT, faults_set(held)), "lockstep").summary
     assert not watchdog_stops(child), child.output()[-3000:]
     assert status is not None, child.output()[-3000:]
