@@ -112,18 +112,9 @@ class ControllerCore:
         self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
 
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
-        """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there.
-
-        Once the task has begun (a HOLD, a veto), the task clock first moves back by the lead x_d had
-        along the task axis, so that x_d restarts on the same path and the push still ends where it
-        was planned to; the origin takes up the rest (the lead across the axis, a turn of a triangle)."""
-        ref = reference_at(self.cfg.task, self.origin, self.tau)
-        v = float(ref.xdot_d[self.cfg.task.axis])
-        if self.started and v != 0.0:
-            lead_s = (float(ref.x_d[self.cfg.task.axis]) - float(p_meas[self.cfg.task.axis])) / v
-            self.tau = max(0.0, self.tau - lead_s)
-            ref = reference_at(self.cfg.task, self.origin, self.tau)
-        self.origin = self.origin + (p_meas - ref.x_d)
+        """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
+        x_d = reference_at(self.cfg.task, self.origin, self.tau).x_d
+        self.origin = self.origin + (p_meas - x_d)
         self.adm = admittance.AdmittanceState(p_meas.copy(), np.zeros(M_AXES))
         if not self.started:
             self.r_des = r_meas.copy()

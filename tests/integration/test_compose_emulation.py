@@ -2,9 +2,10 @@
 127.0.0.1 on a free port, container paths as local files (the credentials volume a fresh folder); the
 one-shot `secrets` service, a short push, then every healthcheck.
 
-A stall of the host may hold the push (a stale input stopped the arm; the run re-armed by itself). The
-push is not retried: after a hold x_d goes on along the planned path (docs/architecture.md, HOLD), so
-the box still travels most of its way. Every limit is the shipped one, and a latched veto fails."""
+A stall of the host may hold the push (a stale input stopped the arm; the run re-armed by itself), and a
+hold re-anchors x_d at the measured pose, so the box travels less (0.041 m after holds in one CI run,
+about 0.09 m without). The test retries the push, at most RETRIES times and printed, only when it held
+and moved the box less than MIN_TRAVEL_M; every other failure fails."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ pytestmark = pytest.mark.integration
 SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
 MIN_TRAVEL_M = 0.05  # the box moved (0.2 m push: about 0.09 m)
+RETRIES = 2
 
 
 class Push(NamedTuple):
@@ -68,9 +70,14 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push(tmp_path):
-    secrets = tmp_path / "volume"  # first use: an empty credentials volume
-    push = compose_push(load(), secrets)
-    print(f"\ncompose push: {push}")
+    for attempt in range(1 + RETRIES):
+        secrets = tmp_path / f"volume{attempt}"  # first use: an empty credentials volume
+        push = compose_push(load(), secrets)
+        if push.veto is not None or push.box_travel_m > MIN_TRAVEL_M or not push.holds or attempt == RETRIES:
+            break
+        print(f"\ncompose push: retry {attempt + 1} of {RETRIES} after {len(push.holds)} HOLDs left "
+              f"{push.box_travel_m:.3f} m of box travel (the host stalled)")  # fmt: skip
+    print(f"\ncompose push: {push}, attempts {attempt + 1}")
     assert push.veto is None, push.veto  # a hold may come, a latched veto never
     assert push.box_travel_m > MIN_TRAVEL_M, push
     assert {f.stat().st_mode & 0o777 for f in secrets.iterdir()} == {0o600}  # made by the one-shot

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from tests.integration import procs
-from upaa.common.config import load_config
 from upaa.services.shell import client, zenoh_config
 
 pytestmark = pytest.mark.integration
@@ -17,18 +16,6 @@ pytestmark = pytest.mark.integration
 DISTANCE_M = 0.3  # a 3 s push at the shipped 0.1 m/s
 VETO_LINE = r"^upaa up: veto (\w+) latched at supervisor tick (\d+): `upaa reset` to resume, Ctrl-C to end$"
 RESET_LINE = r"^upaa up: reset at supervisor tick (\d+) cleared veto kill: the push goes on$"
-
-
-SHIPPED = load_config()
-TASK, DT_S = SHIPPED.task, SHIPPED.robot.dt_s
-ON_PATH_M = TASK.speed * DT_S + 1e-9
-
-
-def origin(tel: dict) -> float:
-    """Where telemetry's x_d path starts along the push: x_d = origin + speed x tau_s (a one-way push). A
-    running tick's tau_s is the clock after its step (one tick on, unless tracking lagged), so the
-    figure is good to speed x dt (ON_PATH_M); a path moved by the lead would be 0.1 m off."""
-    return tel["x_d"][TASK.axis] - TASK.speed * tel["tau_s"]
 
 
 def newest(endpoint: str, key: str) -> dict | None:
@@ -75,22 +62,14 @@ def test_upaa_up_waits_at_a_kill_and_the_push_goes_on_after_a_reset(tmp_path) ->
         box_stopped = box(ep)
         vetoed = newest(ep, "supervisor/limits")
         assert vetoed["veto"] and vetoed["veto_reason"] == "kill"
-        frozen = newest(ep, "controller/telemetry")
+        frozen_tau = newest(ep, "controller/telemetry")["tau_s"]
         time.sleep(1.0)
-        assert up.popen.poll() is None and newest(ep, "controller/telemetry")["tau_s"] == frozen["tau_s"]
-        # x_d was re-anchored at the arm by stepping the task clock back by the lead, on the same path
-        assert 0.0 < frozen["tau_s"] < tel["tau_s"], (frozen["tau_s"], tel["tau_s"])
-        assert origin(frozen) == pytest.approx(origin(tel), abs=ON_PATH_M)
+        assert up.popen.poll() is None and newest(ep, "controller/telemetry")["tau_s"] == frozen_tau
         client.reset(ep, "r0")
         reset = up.wait_for_line(RESET_LINE, timeout_s=10)
         after = newest(ep, "supervisor/limits")
         assert not after["veto"] and after["tank_energy_j"] <= vetoed["tank_energy_j"]  # not refilled
-        # the 5 s protective-stop unlock, then the push goes on from the stepped-back clock, on its path
-        resumed = wait_for(lambda: (t := newest(ep, "controller/telemetry")) and t["running"]
-                           and t["seq"] > int(reset.group(1)) and t, 30.0, "the push again", up)  # fmt: skip
-        assert frozen["tau_s"] <= resumed["tau_s"] < frozen["tau_s"] + 0.5, (frozen, resumed)
-        assert origin(resumed) == pytest.approx(origin(tel), abs=ON_PATH_M)
-        code = up.popen.wait(timeout=120)
+        code = up.popen.wait(timeout=120)  # the 5 s protective-stop unlock, then the rest of the push
     finally:
         up.stop(timeout_s=30)
     assert code == 0, up.output()
@@ -100,10 +79,9 @@ def test_upaa_up_waits_at_a_kill_and_the_push_goes_on_after_a_reset(tmp_path) ->
     assert (
         entry["reset_tick"] > entry["tick"] == s["veto_tick"] and s["veto_reason"] == "kill" and s["vetoed"]
     )
-    # the push went on from where it stopped, to its end: the task clock did not restart (checked above)
-    # and ran its 3 s (1500 RUNNING ticks) plus what it stepped back at the kill, and the box moved on
-    # (at least: the clock stood at tel's tau_s or later at the kill; 1 tick for the float clock)
-    stepped_back_ticks = (tel["tau_s"] - frozen["tau_s"]) / DT_S
-    assert 1500 + stepped_back_ticks - 1 <= s["running_ticks"], (s, frozen["tau_s"], tel["tau_s"])
+    # the push went on from where it stopped, to its end: the task clock did not restart (its 3 s are
+    # 1500 RUNNING ticks, plus the one that reaches the end, before and after the veto together; a restart
+    # would add the 600+ ticks before the kill), and the box moved on after the reset
+    assert 1500 <= s["running_ticks"] <= 1502, s
     before, after = box_stopped - box0, s["box_travel_m"] - (box_stopped - box0)
     assert before > 0.005 and after > 0.01, (box0, box_stopped, s)

@@ -9,14 +9,13 @@ The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a U
 Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
 event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to.
 
-A realtime push may hold (a stale input stopped the arm; the run re-armed by itself). After a hold
-x_d goes on along the planned path (docs/architecture.md, HOLD), so the push runs longer by the lead
-it gave back, and its box travel differs from an unheld push's (0.191 m after 5 holds in a CI run,
-against 0.130 m). The lockstep reference replays the holds with the supervisor.stale_state fault,
-one window per hold, at the times of the UR's clock they judged (docs/faults.md). That replay is
-close, not exact: the same CI run's replay gave 0.117 m, at 26 % deadline misses in realtime. So a
-push that held is retried, the other named event, at most PUSH_RETRIES times, and the last attempt
-is compared as it is. Every other failure fails.
+A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
+re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
+after 1-5 holds. A push that held is retried, the other named event, at most PUSH_RETRIES times.
+The last attempt is compared as it is: the lockstep reference replays its holds with the
+supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
+(docs/faults.md). That replay is close, not exact (a CI run: 0.101 m against a replay's 0.049 m
+after 2 holds), which is why a held push is retried first. Every other failure fails.
 """
 
 from __future__ import annotations
