@@ -175,9 +175,10 @@ class ControllerCore:
         """The held wrench of a silent source is no measurement: the window starts again once the source
         is fresh. Silent for longer than supervisor.hold_max_ms (a gap no HOLD would ride through), the
         tare is refused and the old one stays."""
-        self._tare_silent_ticks = self._tare_silent_ticks + 1 if ft_stale else 0
         if not ft_stale:
+            self._tare_silent_ticks = 0
             return
+        self._tare_silent_ticks += 1
         if 1e3 * self.dt * self._tare_silent_ticks > self.cfg.supervisor.hold_max_ms:
             self.ft.abort_retare()
             self._end_tare(k, SILENT_REFUSAL)
