@@ -20,7 +20,7 @@ class FtFilter:
         self._sum = np.zeros(size)
         self._count = 0
         self.tare = np.zeros(size)
-        self.y = np.zeros(size)
+        self.y = [0.0] * size  # the filter state, per-axis floats (common/law/valve.py)
         self.frozen = False
         self._retare: list[np.ndarray] | None = None  # a re-tare's samples, while one is under way
 
@@ -52,7 +52,7 @@ class FtFilter:
         if len(self._retare) < self.tare_samples:
             return False
         tare = np.mean(self._retare, axis=0)
-        self.y[:] = 0.0
+        self.y = [0.0] * len(self.y)
         self.tare, self._retare = tare, None
         return True
 
@@ -60,10 +60,13 @@ class FtFilter:
         """A re-tare cut short (the run started): the old tare stays."""
         self._retare = None
 
-    def update(self, u: np.ndarray) -> np.ndarray:
-        """Filter one tared sample; returns the filter state (do not keep a reference)."""
-        self.y += self.a * (u - self.tare - self.y)
+    def update(self, u: np.ndarray) -> list[float]:
+        """Filter one tared sample; returns the new filter state."""
+        a = self.a
+        self.y = [
+            y + a * ((v - t) - y) for y, v, t in zip(self.y, u.tolist(), self.tare.tolist(), strict=True)
+        ]
         return self.y
 
     def reset_output(self) -> None:
-        self.y[:] = 0.0
+        self.y = [0.0] * len(self.y)

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from upaa.common.law.floats import clip
+
 P_PLUS_LAWS = ("literal", "headroom")
 
 
@@ -52,11 +54,3 @@ def p_plus_step(
         p_plus_dot = (1.0 - gm) * beta_c * abs(e) - forgetting(pp, pw, gamma_c, g)
         out.append(clip(pp + dt * p_plus_dot, g.p_min, g.p_max))
     return np.array(out)
-
-
-def clip(v: float, lo: float, hi: float) -> float:
-    """np.clip on one float, signed zeros included: a NaN propagates, v when it equals a bound."""
-    if v != v:
-        return v
-    v = lo if v < lo else v
-    return hi if v > hi else v

@@ -10,8 +10,10 @@ from upaa.common.config import TaskConfig
 
 
 class Reference(NamedTuple):
-    x_d: np.ndarray  # [m]
-    xdot_d: np.ndarray  # [m/s]
+    """Per-axis floats, as the law takes them (common/law/valve.py)."""
+
+    x_d: list[float]  # [m]
+    xdot_d: list[float]  # [m/s]
 
 
 def nominal_duration_s(task: TaskConfig) -> float:
@@ -26,8 +28,8 @@ def reference_at(task: TaskConfig, origin: np.ndarray, tau: float) -> Reference:
 
     With back_and_forth the reference runs to distance and back, again and again (a triangle).
     """
-    x_d = origin.copy()
-    xdot_d = np.zeros(origin.shape)  # origin is float64, as np.zeros_like would keep
+    x_d = origin.tolist()
+    xdot_d = [0.0] * len(x_d)
     if task.speed <= 0.0 or task.distance <= 0.0:
         return Reference(x_d, xdot_d)
     leg = task.distance / task.speed

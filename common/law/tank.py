@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
-
-import numpy as np
 
 from upaa.common.config import TankConfig
 
@@ -47,9 +46,9 @@ def phi_of(tank_energy_j: float, cfg: TankConfig) -> float:
 
 
 def tick_flows(
-    xdot: np.ndarray,
-    w_bar: np.ndarray,
-    gamma_star: np.ndarray,
+    xdot: Sequence[float],
+    w_bar: Sequence[float],
+    gamma_star: Sequence[float],
     d_w: float,
     phi: float,
     eta: float,
@@ -60,7 +59,8 @@ def tick_flows(
     The braking axes (p_i < 0, Gamma* = 1 there) give energy back; phi gates it like the stored
     dissipation, so the tank can never be pushed past T+ (docs/paper.md, "The tank").
     """
-    applied = (xdot * gamma_star * w_bar).tolist()  # summed in index order, as np.sum(where=...) does
+    # per-axis floats (common/law/valve.py); summed in index order, as np.sum(where=...) adds them
+    applied = [v * g * w for v, g, w in zip(xdot, gamma_star, w_bar, strict=True)]
     drawn = float(sum(a for a in applied if a > 0.0))
     braking = -float(sum(a for a in applied if a < 0.0))
     return TankFlows(drawn_j=dt * drawn, offered_j=dt * phi * (eta * d_w + braking))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import NamedTuple, Protocol
@@ -90,13 +91,21 @@ def solve_at(
     )
     J = st.J
     A = J @ J.T
-    A.flat[::7] += damping * damping  # the diagonal of the 6x6
+    A += _damping_diagonal(damping)  # + lambda^2 I; off the diagonal x + 0.0 is x (a -0.0 becomes 0.0)
     qd = J.T @ _solve(A, twist)
     ratio = max([abs(v) / m for v, m in zip(qd.tolist(), qd_max.tolist(), strict=True)])
     if ratio > 1.0:
         scale = 1.0 / ratio
         return IkResult(qd * scale, pos_err, rot_err, scale)
     return IkResult(qd, pos_err, rot_err, 1.0)  # qd * 1.0 is qd, bit for bit
+
+
+@functools.lru_cache(maxsize=8)
+def _damping_diagonal(damping: float) -> np.ndarray:
+    """lambda^2 I (6x6), made once per damping value; read-only, since it is shared."""
+    d = np.diag(np.full(6, damping * damping))
+    d.flags.writeable = False
+    return d
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:

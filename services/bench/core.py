@@ -66,10 +66,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     rows, details = [], {}
     a, b = np.ones(3), np.full(3, 2.0)
-    ref = percentiles_us(time_calls(lambda: [a * b + a for _ in range(10)], args.ticks))
-    for env in ("pointmass", "mujoco"):
+    envs = ("pointmass", "mujoco")
+
+    def reference() -> dict[str, float]:
+        return percentiles_us(time_calls(lambda: [a * b + a for _ in range(10)], args.ticks))
+
+    subjects, refs = {}, []
+    for env in envs:  # the reference before, between and after the two subjects
+        refs.append(reference())
         cfg = load_config(args.config, [f'robot.env="{env}"', *args.sets])
-        s = percentiles_us(controller_tick_times(cfg, args.ticks))
+        subjects[env] = (cfg, percentiles_us(controller_tick_times(cfg, args.ticks)))
+    refs.append(reference())
+    # the fastest of the three: a VM's first calls can be twice as slow, which would flatter the ratio
+    ref = min(refs, key=lambda r: r["p50_us"])
+    for env in envs:
+        cfg, s = subjects[env]
         rows.append(
             row(f"controller tick incl. IK p50 ({env})", s["p50_us"], "<= 100", s["p50_us"] <= 100, "us")
         )
@@ -88,5 +99,5 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             rows.append(row(f"{label} p50 ({env})", w["p50_us"], "diagnostic", unit="us"))
         details[env] = {"tick": s, "wire": wire}
     rows.append(row("reference: 20 numpy ops on 3-vectors p50", ref["p50_us"], "reference", unit="us"))
-    details["reference"] = ref
+    details["reference"] = {**ref, "p50_us_of_each_run": [r["p50_us"] for r in refs]}
     return {"rows": rows, "details": details}

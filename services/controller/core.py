@@ -11,6 +11,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import adaptation, admittance, tank, valve, wrench
+from upaa.common.law.floats import dot
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.law.reference import reference_at
 from upaa.common.model import ik, kinematics
@@ -67,10 +68,10 @@ class ControllerCore:
         c = cfg.controller
         self.cfg, self.kin, self.ik = cfg, kin, ik
         self.dt = cfg.robot.dt_s
-        self.mass = axes(c.mass_kg)
+        self.mass = axes(c.mass_kg).tolist()
         self.gains = adaptation_gains(c)
         self.ft = FtFilter(M_AXES, cfg.ft.filter_hz, self.dt, cfg.ft.tare_ticks)
-        self.kp = self.gains.kp0.copy()
+        self.kp = np.array(self.gains.kp0)
         self.w_ff = np.zeros(M_AXES)
         self.adm = admittance.AdmittanceState(np.zeros(M_AXES), np.zeros(M_AXES))
         self.origin = np.zeros(M_AXES)  # x_d(0): the task starts where the tool was
@@ -107,7 +108,7 @@ class ControllerCore:
                 reference_at(self.cfg.task, self.origin, self.tau),
                 reference_at(cfg.task, self.origin, self.tau),
             )
-            self.origin = self.origin + (was.x_d - now.x_d)
+            self.origin = self.origin + np.subtract(was.x_d, now.x_d)
         self.cfg, self.gains, self.param_tick = cfg, adaptation_gains(cfg.controller), self.params.param_tick
         self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
 
@@ -196,12 +197,13 @@ class ControllerCore:
         elif not self.started:
             self.ft.add_tare_sample(w_meas)
         self.anchor(st.p, st.R)
-        ref = reference_at(self.cfg.task, self.origin, self.tau)
+        x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
         zeros, ones = np.zeros(M_AXES), np.ones(M_AXES)
-        kd = admittance.damping_kd(self.kp, self.mass, self.cfg.controller.damping)
+        kd = np.array(admittance.damping_kd(self.kp.tolist(), self.mass, self.cfg.controller.damping))
+        x_err = np.array(admittance.pose_error(x_d, self.adm.x.tolist()))
         tel = Telemetry(
             seq=state.seq, limits_seq=limits.seq, running=False,
-            x=self.adm.x, x_d=ref.x_d, xdot=zeros, xdot_d=ref.xdot_d, x_err=ref.x_d - self.adm.x,
+            x=self.adm.x, x_d=np.array(x_d), xdot=zeros, xdot_d=np.array(xdot_d), x_err=x_err,
             eps=zeros, w_ext=zeros, w_bar=zeros, kd=kd, kp=self.kp, w_ff=self.w_ff, p=zeros,
             gamma=ones, gamma_star=ones, alpha=limits.alpha, w_c_star=zeros, d=0.0,
             drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
@@ -213,36 +215,38 @@ class ControllerCore:
     def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray, st: KinState) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
         t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
-        w_ext = self.ft.update(w_meas).copy()
-        ref = reference_at(self.cfg.task, self.origin, self.tau)
-        x, xdot = self.adm
-        x_err = admittance.pose_error(ref.x_d, x)  # (4)
-        eps = admittance.sliding_error(x_err, ref.xdot_d - xdot, c.delta)  # (5)
-        kd = admittance.damping_kd(self.kp, self.mass, c.damping)  # (7)
+        # the law in per-axis floats (common/law/valve.py); arrays only for the telemetry and the IK
+        w_ext = self.ft.update(w_meas)
+        x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
+        x, xdot, kp = self.adm.x.tolist(), self.adm.xdot.tolist(), self.kp.tolist()
+        x_err = admittance.pose_error(x_d, x)  # (4)
+        eps = admittance.sliding_error(x_err, [vd - v for vd, v in zip(xdot_d, xdot)], c.delta)  # (5)
+        kd = admittance.damping_kd(kp, self.mass, c.damping)  # (7)
         w_bar = wrench.clamp_norm(
-            wrench.active_wrench(self.kp, x_err, kd, ref.xdot_d, self.w_ff), c.force_limit_n
+            wrench.active_wrench(kp, x_err, kd, xdot_d, self.w_ff.tolist()), c.force_limit_n
         )
         p = valve.requested_power(xdot, w_bar)  # (13)
-        gamma = valve.valve_gain(p, limits.p_plus_w)  # (19)
+        gamma = valve.valve_gain(p, limits.p_plus_w.tolist())  # (19)
         room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
         alpha = 1.0 if faults.active(self.fault_alpha, t_s) else limits.alpha
         gamma_star = valve.applied_gain(gamma, p, alpha, room_j, dt)
         if faults.active(self.fault_exceed, t_s):
-            gamma_star = np.ones(M_AXES)
+            gamma_star = [1.0] * M_AXES
         w_c_star = wrench.saturated_wrench(gamma_star, w_bar, kd, xdot)  # (21)
         d = wrench.dissipated_power(xdot, kd)
         flows = tank.tick_flows(xdot, w_bar, gamma_star, d, limits.phi, c.eta, dt)  # (20)
         self.drawn_j += 0.5 * flows.drawn_j if faults.active(self.fault_underreport, t_s) else flows.drawn_j
         self.stored_j += flows.offered_j
-        if float(np.sqrt(x_err @ x_err)) <= c.max_x_err_m:
+        if math.sqrt(dot(x_err, x_err)) <= c.max_x_err_m:
             self.tau += dt  # x_d pauses while the tool lags too far behind
         limits_seq = limits.seq + faults.NEVER_SENT if faults.active(self.fault_stale, t_s) else limits.seq
+        A = np.array
         tel = Telemetry(
             seq=state.seq, limits_seq=limits_seq, running=True,
-            x=x, x_d=ref.x_d, xdot=xdot, xdot_d=ref.xdot_d, x_err=x_err, eps=eps, w_ext=w_ext,
-            w_bar=w_bar, kd=kd, kp=self.kp, w_ff=self.w_ff, p=p, gamma=gamma, gamma_star=gamma_star,
-            alpha=limits.alpha, w_c_star=w_c_star, d=d, drawn_j=self.drawn_j, stored_j=self.stored_j,
-            tau_s=self.tau, ft_bias=self.ft.tare, param_tick=self.param_tick,
+            x=self.adm.x, x_d=A(x_d), xdot=self.adm.xdot, xdot_d=A(xdot_d), x_err=A(x_err), eps=A(eps),
+            w_ext=A(w_ext), w_bar=A(w_bar), kd=A(kd), kp=self.kp, w_ff=self.w_ff, p=A(p), gamma=A(gamma),
+            gamma_star=A(gamma_star), alpha=limits.alpha, w_c_star=A(w_c_star), d=d, drawn_j=self.drawn_j,
+            stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare, param_tick=self.param_tick,
         )  # fmt: skip
         self.adm = admittance.euler_step(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
         self.kp, self.w_ff = adaptation.adapt(
@@ -258,8 +262,7 @@ class ControllerCore:
 
 
 def adaptation_gains(c) -> adaptation.AdaptationGains:
-    """The gains of eqs. (6)/(23) and their saturations, per axis."""
-    return adaptation.AdaptationGains(
-        axes(c.beta_p), axes(c.gamma_p), axes(c.beta_f), axes(c.gamma_f),
-        axes(c.kp0), axes(c.kp_max), axes(c.w_ff_max_n),
-    )  # fmt: skip
+    """The gains of eqs. (6)/(23) and their saturations, per axis (floats)."""
+    return adaptation.AdaptationGains(*(
+        axes(v).tolist() for v in (c.beta_p, c.gamma_p, c.beta_f, c.gamma_f, c.kp0, c.kp_max, c.w_ff_max_n)
+    ))  # fmt: skip

@@ -10,7 +10,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import tank
-from upaa.common.law.power_bound import clip  # np.clip on a float, bit for bit
+from upaa.common.law.floats import clip  # np.clip on a float, bit for bit
 from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
