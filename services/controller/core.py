@@ -220,7 +220,8 @@ class ControllerCore:
         x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
         x, xdot, kp = self.adm.x.tolist(), self.adm.xdot.tolist(), self.kp.tolist()
         x_err = admittance.pose_error(x_d, x)  # (4)
-        eps = admittance.sliding_error(x_err, [vd - v for vd, v in zip(xdot_d, xdot)], c.delta)  # (5)
+        xdot_err = [vd - v for vd, v in zip(xdot_d, xdot, strict=True)]
+        eps = admittance.sliding_error(x_err, xdot_err, c.delta)  # (5)
         kd = admittance.damping_kd(kp, self.mass, c.damping)  # (7)
         w_bar = wrench.clamp_norm(
             wrench.active_wrench(kp, x_err, kd, xdot_d, self.w_ff.tolist()), c.force_limit_n
