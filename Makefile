@@ -23,13 +23,18 @@ test: setup
 bench: setup
 	$(BIN)/upaa bench
 
-# docker compose (its one-shot `secrets` service generates the credentials on first use), with the
-# real-time limits of deploy/compose.rt.yml where the daemon grants them (docs/deployment.md).
+# docker compose (its one-shot `secrets` service generates the credentials on first use), real-time
+# where the daemon grants it: the rtprio ulimit (deploy/compose.rt.yml), else the cgroups' real-time
+# CPU time (deploy/compose.rt-cgroup.yml), else unprioritised (docs/deployment.md, "Real-time settings").
 COMPOSE ?= $(shell docker compose version >/dev/null 2>&1 && echo "docker compose" || echo docker-compose)
+FIFO := python -c "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
 compose:
 	$(COMPOSE) build secrets
 	if docker run --rm --ulimit rtprio=99 --ulimit memlock=-1 upaa:dev true 2>/dev/null; \
 	then $(COMPOSE) -f docker-compose.yml -f docker-compose.override.yml -f deploy/compose.rt.yml up; \
+	elif docker run --rm --user root --cap-add SYS_NICE --cpu-rt-period 10000 --cpu-rt-runtime 1000 \
+	    upaa:dev $(FIFO) 2>/dev/null; \
+	then $(COMPOSE) -f docker-compose.yml -f docker-compose.override.yml -f deploy/compose.rt-cgroup.yml up; \
 	else $(COMPOSE) up; fi
 
 mutations: setup  # remove each safety mechanism in a copy of the tree: the named tests must fail

@@ -7,6 +7,7 @@
 #   docker compose up                                              bridge network (+ docker-compose.override.yml)
 #   docker compose -f docker-compose.yml -f deploy/compose.host.yml up   the host's network, on loopback
 #   ... -f deploy/compose.rt.yml                                   real-time limits, where the daemon grants them
+#   ... -f deploy/compose.rt-cgroup.yml                            or real-time CPU time per container (dockerd --cpu-rt-runtime)
 # Why each setting (endpoints, restart policies, real-time limits, credentials): docs/deployment.md.
 
 x-upaa: &upaa

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 
 START_TIMEOUT_S = 60.0  # a cold dockerd with its own containerd is up in about 5 s here
+RT_GROUP = Path("/sys/fs/cgroup/cpu/cpu.rt_runtime_us")  # cgroup v1 with real-time group scheduling
+RT_RUNTIME_US = 950000  # the daemon's share of each second, for its containers (deploy/compose.rt-cgroup.yml)
 
 
 def answers() -> bool:
@@ -29,6 +31,15 @@ def compose_command() -> tuple[str, ...] | None:
     return ("docker-compose",) if shutil.which("docker-compose") else None
 
 
+def grants_rt_cgroup(image: str) -> bool:
+    """True when a container of image gets SCHED_FIFO the way deploy/compose.rt-cgroup.yml asks for it:
+    as root with SYS_NICE, from real-time CPU time of its own cgroup."""
+    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    argv = ["docker", "run", "--rm", "--user", "root", "--cap-add", "SYS_NICE", "--cpu-rt-period", "10000",
+            "--cpu-rt-runtime", "1000", image, "python", "-c", code]  # fmt: skip
+    return subprocess.run(argv, capture_output=True, timeout=120).returncode == 0
+
+
 def _stop(daemon: subprocess.Popen) -> None:
     """SIGTERM to the dockerd this module started (it stops its own containerd), SIGKILL after 30 s."""
     if daemon.poll() is None:
@@ -42,8 +53,9 @@ def _stop(daemon: subprocess.Popen) -> None:
 
 @contextlib.contextmanager
 def engine(log: Path) -> Iterator[tuple[str, ...]]:
-    """The compose command, with a daemon answering. Starts dockerd if none answers and stops that one
-    (by PID) at the end, also on failure; skips in one line when there is none and none can start."""
+    """The compose command, with a daemon answering. Starts dockerd if none answers (with a real-time
+    budget for its containers where the kernel has one to give) and stops that one (by PID) at the end,
+    also on failure; skips in one line when there is none and none can start."""
     if shutil.which("docker") is None:
         pytest.skip("no docker client (apt-get install docker.io docker-compose)")
     compose = compose_command()
@@ -54,8 +66,9 @@ def engine(log: Path) -> Iterator[tuple[str, ...]]:
         dockerd = shutil.which("dockerd")
         if dockerd is None or os.geteuid() != 0:
             pytest.skip("no Docker daemon runs, and none can be started here (dockerd as root)")
+        argv = [dockerd, f"--cpu-rt-runtime={RT_RUNTIME_US}"] if RT_GROUP.exists() else [dockerd]
         with open(log, "w") as out:
-            daemon = subprocess.Popen([dockerd], stdout=out, stderr=subprocess.STDOUT,
+            daemon = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
         deadline = time.monotonic() + START_TIMEOUT_S
         while daemon.poll() is None and time.monotonic() < deadline and not answers():

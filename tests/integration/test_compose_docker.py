@@ -9,24 +9,34 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import zenoh
 
 from tests.compose_file import REPO
-from tests.docker_engine import engine
+from tests.docker_engine import engine, grants_rt_cgroup
+from tests.integration.realtime import first_stopped_after, hold_spans, newest, speed, wait_until
 from tests.integration.test_access_control import OLD_PASSWORDS
+from upaa.common.config import load_config
+from upaa.services.runs.distributed import RunCollector
+from upaa.services.runs.inprocess import max_ticks
+from upaa.services.shell import client as tools
 from upaa.services.shell import zenoh_config as zc
-from upaa.services.shell.security import IDENTITIES
+from upaa.services.shell.security import IDENTITIES, Credentials
 
 pytestmark = pytest.mark.integration
 BASE = "upaa-base:bookworm"
 SECRETS = "/var/lib/upaa/secrets"
 SERVICES = ("robot", "controller", "supervisor", "estimator")
-# The test's only additions, as in tests/integration/test_compose_emulation.py: the point mass and a
-# short push. Every limit is the shipped one. Whether the push completes in containers is not asserted:
-# it does not yet on this kind of machine (docs/deployment.md, "What the compose test shows").
+# The tests' only additions, as in tests/integration/test_compose_emulation.py: the point mass and a
+# short push. Every limit is the shipped one.
 SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
+# The push test's: the 0.2 m push out, then back and forth, so that the robot still moves for the kill.
+PUSH = {**SHORT, "UPAA__TASK__BACK_AND_FORTH": "true", "UPAA__TASK__DURATION_S": "120"}
+RT_FILE = "deploy/compose.rt-cgroup.yml"
+MIN_TRAVEL_M = 0.05  # the 0.2 m push moves the box about 0.09 m (test_compose_emulation.py)
+KILL_BUDGET_S = 0.100  # tests/integration/test_system.py's
 
 
 def run(argv: list[str], timeout: float = 600, **kw) -> subprocess.CompletedProcess:
@@ -62,14 +72,16 @@ def test_the_image_imports_its_wheels_and_runs_upaa_sim(docker):
 class Compose:
     """One compose project on the host's network, its router on a free loopback port."""
 
-    def __init__(self, command: tuple[str, ...], tmp: Path) -> None:
+    def __init__(self, command: tuple[str, ...], tmp: Path, env: dict[str, str] = SHORT,
+                 extra: tuple[str, ...] = ()) -> None:  # fmt: skip
         self.project = f"upaaci{os.getpid()}"
         self.endpoint = zc.endpoint(zc.free_port())
         short = tmp / "short.yml"
         short.write_text("services:\n" + "".join(
-            f"  {s}:\n    environment:\n" + "".join(f"      {k}: \"{v}\"\n" for k, v in SHORT.items())
+            f"  {s}:\n    environment:\n" + "".join(f"      {k}: \"{v}\"\n" for k, v in env.items())
             for s in SERVICES))  # fmt: skip
         files = ["-f", "docker-compose.yml", "-f", "deploy/compose.host.yml", "-f", str(short)]
+        files += [a for f in extra for a in ("-f", f)]
         self.argv = [*command, "-p", self.project, *files]
         base = {k: v for k, v in os.environ.items() if not k.startswith("UPAA")}
         self.env = {**base, "UPAA_ROUTER": self.endpoint, "UPAA_BASE_IMAGE": BASE}
@@ -157,3 +169,50 @@ def check_logins(endpoint: str, observer: Path) -> None:
     zenoh.open(
         zc.build("client", connect=[endpoint], usrpwd={"user": "observer", "password": password})
     ).close()
+
+
+def test_compose_pushes_and_upaa_kill_stops_the_robot_in_containers(docker, tmp_path):
+    """The realtime push in containers, SCHED_FIFO from the cgroups' real-time CPU time (deploy/
+    compose.rt-cgroup.yml): the push out completes with no latched veto (a HOLD may come), then
+    `upaa kill` from the host stops the moving robot within the kill budget."""
+    if not grants_rt_cgroup("upaa:dev"):
+        pytest.skip(f"the daemon gives containers no real-time CPU time ({RT_FILE}: --cpu-rt-runtime)")
+    c = Compose(docker, tmp_path, env=PUSH, extra=(RT_FILE,))
+    cfg = load_config(REPO / "deploy" / "config" / "upaa.toml", environ=PUSH)
+    session = None
+    try:
+        c.ok("up", "-d", "router")
+        c.wait_healthy(["router"])
+        observer = Credentials.from_file("observer", c.credential("observer"))
+        operator = Credentials.from_file("operator", c.credential("operator"))
+        session = zenoh.open(zc.build("client", connect=[c.endpoint], usrpwd=observer.usrpwd()))
+        rec = RunCollector(cfg)
+        handles = rec.attach(session)
+        c.ok("up", "-d", *SERVICES)
+        c.wait_healthy(SERVICES)
+        for s in ("router", *SERVICES):  # the estimator is left unprioritised (off the hot path)
+            assert ("SCHED_FIFO 30" in c.ok("logs", s)) == (s != "estimator"), c.ok("logs", s)[-2000:]
+        leg_s = cfg.task.distance / cfg.task.speed
+        end, deadline = None, time.monotonic() + 120
+        while end is None:  # the tick where the push out is done (or a veto)
+            end = rec.end_tick(leg_s, max_ticks(cfg))
+            assert time.monotonic() < deadline, "the push did not finish"
+            time.sleep(0.2)
+        travel, holds = rec.progress_fields()["box_travel_m"], hold_spans(rec)
+        print(f"\ncompose push: box travel {travel:.3f} m, holds {holds}")
+        assert rec.veto() is None, rec.veto()  # a hold may come, a latched veto never
+        assert travel > MIN_TRAVEL_M, (travel, holds)
+        observed = SimpleNamespace(collector=rec, check_alive=lambda: None)  # what realtime.py reads
+        wait_until(observed, lambda: speed(newest(observed)[0]) > 0.03, 30.0, "motion after the push out")
+        t0 = tools.kill(c.endpoint, cfg.robot.id, reason="test", auth=operator).message["t_monotonic"]
+        t1 = wait_until(observed, lambda: first_stopped_after(observed, t0), 10.0, "the stop after the kill")
+        print(f"compose kill: stopped {1e3 * (t1 - t0):.1f} ms after it")
+        assert t1 - t0 <= KILL_BUDGET_S, f"stopped {1e3 * (t1 - t0):.1f} ms after the kill"
+        wait_until(observed, lambda: rec.veto() is not None, 10.0, "the latched kill")
+        assert rec.veto().veto_reason == "kill", rec.veto()
+        del handles
+    finally:
+        if session is not None:
+            session.close()
+        c("down", "-v", timeout=300)
+    assert c.leftovers() == {"containers": [], "networks": [], "volumes": []}

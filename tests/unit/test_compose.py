@@ -1,5 +1,5 @@
-"""docker-compose.yml, its variants (override, deploy/compose.host.yml, deploy/compose.rt.yml) and
-deploy/Dockerfile, checked without a Docker engine."""
+"""docker-compose.yml, its variants (override, deploy/compose.host.yml, deploy/compose.rt.yml,
+deploy/compose.rt-cgroup.yml) and deploy/Dockerfile, checked without a Docker engine."""
 
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ SERVICES = ("robot", "controller", "supervisor", "estimator")
 LONG_RUNNING = ("router", *SERVICES)
 SOURCES = [p for d in ("common", "services") for p in (REPO / d).rglob("*.py")]
 VARIANTS = {name: REPO / name for name in ("docker-compose.override.yml", "deploy/compose.host.yml",
-                                            "deploy/compose.rt.yml")}  # fmt: skip
+                                            "deploy/compose.rt.yml",
+                                            "deploy/compose.rt-cgroup.yml")}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -135,6 +136,23 @@ def test_what_the_host_variant_cannot_take_is_in_the_files_it_leaves_out(compose
         assert svc == {"cap_add": ["SYS_NICE"], "ulimits": {"rtprio": 99, "memlock": -1}}
 
 
+def test_the_real_time_budgets_fit_the_daemons_share_and_pause_less_than_a_stale_limit():
+    """deploy/compose.rt-cgroup.yml: the four hot-path containers' shares of each CPU add up to at most
+    the daemon's (a kernel refuses more), and a throttled container waits at most one period, well
+    below the 20 ms staleness limits."""
+    from tests.docker_engine import RT_RUNTIME_US
+
+    rt = variant("deploy/compose.rt-cgroup.yml")["services"]
+    assert set(rt) == set(LONG_RUNNING) - {"estimator"}  # off the hot path, with its own fallback
+    share = sum(svc["cpu_rt_runtime"] / svc["cpu_rt_period"] for svc in rt.values())
+    assert 0.9 <= share <= RT_RUNTIME_US / 1e6, share
+    cfg = load_config(REPO / "deploy" / "config" / "upaa.toml")
+    limit_ms = min(cfg.robot.watchdog_ms, cfg.supervisor.heartbeat_timeout_ms)
+    for svc in rt.values():
+        assert svc["user"] == "root" and svc["cap_add"] == ["SYS_NICE"]  # FIFO without the rtprio limit
+        assert 1e-3 * svc["cpu_rt_period"] <= limit_ms / 2, svc
+
+
 def test_the_host_variant_is_loopback_only(monkeypatch):
     host = variant("deploy/compose.host.yml")["services"]
     assert set(host) == set(LONG_RUNNING)  # the one-shot has no network at all (network_mode none)
@@ -227,7 +245,11 @@ HOST = ["docker-compose.yml", "deploy/compose.host.yml"]
 
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (1.29, apt) not installed")
-@pytest.mark.parametrize("files", [[], HOST, [*HOST, "deploy/compose.rt.yml"]], ids=["bridge", "host", "rt"])
+@pytest.mark.parametrize(
+    "files",
+    [[], HOST, [*HOST, "deploy/compose.rt.yml"], [*HOST, "deploy/compose.rt-cgroup.yml"]],
+    ids=["bridge", "host", "rt", "rt-cgroup"],
+)
 def test_docker_compose_config_accepts_the_files(files):
     done = subprocess.run(["docker-compose", *(a for f in files for a in ("-f", f)), "config"], cwd=REPO,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
