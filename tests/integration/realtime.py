@@ -104,6 +104,27 @@ def hold_spans(collector: RunCollector) -> list[HoldSpan]:
     return spans
 
 
+def lost_progress_m(collector: RunCollector, end: int) -> float:
+    """How far x_d's restarts moved the one-way push back along its axis up to tick end [m].
+
+    A HOLD re-anchors x_d at the measured pose (as does a re-anchor when the arm did not follow:
+    services/controller/core.py), so the push's x_d path gets shorter by the lead it had, and the box,
+    which stops with the arm, moves that much less: after a restart the arm must build the same lead
+    again before it pushes. The shift is read from the telemetry: origin(k) = x_d(k) - speed *
+    min(tau, leg) along the axis, tau the task clock tick k used (the one after the tick before)."""
+    task = collector.cfg.task
+    assert not task.back_and_forth, "x_d's origin is read here for a one-way push only"
+    tel = {k: t for k, (t, _raw) in collector.telemetry.copy().items() if k <= end}
+    running = [k for k in sorted(tel) if tel[k].running]
+
+    def origin(k: int) -> float:
+        before = [j for j in tel if j < k]
+        tau = tel[max(before)].tau_s if before else 0.0  # a lost sample moves this by a tick, 0.2 mm
+        return float(tel[k].x_d[task.axis]) - task.speed * min(tau, task.distance / task.speed)
+
+    return origin(running[0]) - origin(running[-1]) if running else 0.0
+
+
 def holds_after(system: System, seq: int) -> list[tuple[int, str]]:
     """(first supervisor tick, cause) of every HOLD in the limits after supervisor tick seq."""
     return [(h.tick, h.cause) for h in hold_spans(system.collector) if h.tick > seq]

@@ -4,8 +4,9 @@ one-shot `secrets` service, a short push, then every healthcheck.
 
 A stall of the host may hold the push (a stale input stopped the arm; the run re-armed by itself), and a
 hold re-anchors x_d at the measured pose, so the box travels less (0.041 m after holds in one CI run,
-about 0.09 m without). The test retries the push, at most RETRIES times and printed, only when it held
-and moved the box less than MIN_TRAVEL_M; every other failure fails."""
+about 0.09 m without). The test accepts holds, never a latched veto: the box's travel plus the x_d the
+restarts took back (tests/integration/realtime.py `lost_progress_m`) must exceed MIN_TRAVEL_M. Nothing
+is retried."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import zenoh
 
 from tests.compose_file import REPO, child_env, load, localize
 from tests.integration import procs
-from tests.integration.realtime import HoldSpan, hold_spans
+from tests.integration.realtime import HoldSpan, hold_spans, lost_progress_m
 from upaa.common.config import load_config
 from upaa.common.law.reference import nominal_duration_s
 from upaa.common.wire.messages import Limits
@@ -36,15 +37,16 @@ pytestmark = pytest.mark.integration
 SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
 STOP_ORDER = ("robot", "controller", "estimator", "supervisor", "router")
 MIN_TRAVEL_M = 0.05  # the box moved (0.2 m push: about 0.09 m)
-RETRIES = 2
 
 
 class Push(NamedTuple):
-    """What one compose push did: the veto (None: none latched), the box's travel, the HOLDs."""
+    """What one compose push did: the veto (None: none latched), the box's travel, the HOLDs, and how
+    far their restarts moved x_d back."""
 
     veto: Limits | None
     box_travel_m: float
     holds: list[HoldSpan]
+    lost_m: float
 
 
 def python_argv(argv: list[str]) -> list[str]:
@@ -70,16 +72,12 @@ def wait_healthy(
 
 
 def test_compose_services_complete_a_short_push(tmp_path):
-    for attempt in range(1 + RETRIES):
-        secrets = tmp_path / f"volume{attempt}"  # first use: an empty credentials volume
-        push = compose_push(load(), secrets)
-        if push.veto is not None or push.box_travel_m > MIN_TRAVEL_M or not push.holds or attempt == RETRIES:
-            break
-        print(f"\ncompose push: retry {attempt + 1} of {RETRIES} after {len(push.holds)} HOLDs left "
-              f"{push.box_travel_m:.3f} m of box travel (the host stalled)")  # fmt: skip
-    print(f"\ncompose push: {push}, attempts {attempt + 1}")
+    secrets = tmp_path / "volume"  # first use: an empty credentials volume
+    push = compose_push(load(), secrets)
+    print(f"\ncompose push: {push}")
     assert push.veto is None, push.veto  # a hold may come, a latched veto never
-    assert push.box_travel_m > MIN_TRAVEL_M, push
+    assert push.box_travel_m + push.lost_m > MIN_TRAVEL_M, push
+    assert push.holds or abs(push.lost_m) < 1e-3, push  # the positive control: no hold, no restart
     assert {f.stat().st_mode & 0o777 for f in secrets.iterdir()} == {0o600}  # made by the one-shot
 
 
@@ -130,7 +128,9 @@ def compose_push(compose: dict, secrets: Path) -> Push:
             assert not dead, f"{dead[0]} exited:\n{children[dead[0]].output()[-3000:]}"
             assert time.monotonic() < deadline, "the push did not finish"
             time.sleep(0.2)
-        push = Push(rec.veto(), rec.progress_fields()["box_travel_m"], hold_spans(rec))
+        push = Push(
+            rec.veto(), rec.progress_fields()["box_travel_m"], hold_spans(rec), lost_progress_m(rec, end)
+        )
         if push.veto is not None:
             return push
         for name in ("robot", "controller", "supervisor", "estimator"):
