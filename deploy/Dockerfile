@@ -4,22 +4,30 @@
 # deploy/base-image.sh makes from apt packages (docs/deployment.md, "The image").
 ARG BASE_IMAGE=python:3.11-slim
 
-# Stage 1: the package and its wheels in a venv (Debian's python3 refuses system-wide pip installs).
-FROM ${BASE_IMAGE} AS build
+# Stage 1: the dependencies in a venv (Debian's python3 refuses system-wide pip installs), from
+# pyproject.toml alone: a change of the code reuses this stage.
+FROM ${BASE_IMAGE} AS deps
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python3 -m venv /opt/venv
 WORKDIR /src
-# The dependencies first, from pyproject.toml alone: a change of the code then reuses this layer.
 COPY pyproject.toml ./
 RUN python3 -c "import tomllib; print(*tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
     > requirements.txt && /opt/venv/bin/pip install -r requirements.txt
+
+# Stage 2: the same venv without pip, as the final image takes it.
+FROM deps AS runtime
+RUN /opt/venv/bin/pip uninstall -y pip
+
+# Stage 3: the package alone, without its dependencies, staged under /stage at its final paths (the
+# venv's site-packages and its `upaa` script), so that the final image adds it as a small layer.
+FROM deps AS package
 COPY setup.py README.md ./
 COPY upaa ./upaa
 COPY common ./common
 COPY services ./services
-RUN /opt/venv/bin/pip install --no-deps . && /opt/venv/bin/pip uninstall -y pip
+RUN /opt/venv/bin/pip install --no-deps --root /stage .
 
-# Stage 2: the venv alone, without the sources, the build's wheel and pip.
+# The final stage: the venv, then the package; no sources, no build, no pip.
 FROM ${BASE_IMAGE}
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -32,14 +40,16 @@ RUN dpkg -s libgomp1 libquadmath0 >/dev/null 2>&1 \
      && rm -rf /var/lib/apt/lists/*)
 
 # A fixed, unprivileged user. Real-time scheduling then comes from the container's rtprio ulimit
-# (deploy/compose.rt.yml, where the daemon grants it), not from root.
+# (deploy/compose.rt.yml, where the daemon grants it); deploy/compose.rt-cgroup.yml, for daemons that
+# cannot, runs the services as root with SYS_NICE instead.
 # /var/lib/upaa/secrets: the credentials volume's mount point; a new named volume takes its owner
 # and mode 0700, so the `secrets` service writes there as upaa (docker-compose.yml).
 RUN groupadd --system --gid 10001 upaa \
  && useradd --system --uid 10001 --gid upaa --home-dir /home/upaa --create-home --shell /usr/sbin/nologin upaa \
  && install -d -o upaa -g upaa -m 0700 /var/lib/upaa/secrets
 
-COPY --from=build /opt/venv /opt/venv
+COPY --from=runtime /opt/venv /opt/venv
+COPY --from=package /stage/ /
 
 # Configuration and credentials are mounted at run time (never baked in):
 #   deploy/config -> /etc/upaa (read-only)

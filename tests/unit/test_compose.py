@@ -222,7 +222,11 @@ def test_dockerfile_takes_its_base_and_brings_the_shared_libraries():
     text = (REPO / "deploy" / "Dockerfile").read_text()
     code = re.sub(r"#.*", "", text)
     assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", text, re.M)
-    assert re.findall(r"^FROM (\S+)", text, re.M) == ["${BASE_IMAGE}", "${BASE_IMAGE}"]  # two stages
+    # the dependencies (deps, and runtime: the same without pip), the package, and the final stage
+    assert re.findall(r"^FROM (\S+)", text, re.M) == ["${BASE_IMAGE}", "deps", "deps", "${BASE_IMAGE}"]
+    # the final stage adds the venv and then the package: a code change leaves the venv's layer as it is
+    copies = ["runtime /opt/venv /opt/venv", "package /stage/ /"]
+    assert re.findall(r"^COPY --from=(.+)$", text, re.M) == copies
     assert "libgomp1" in code and "libquadmath0" in code  # pinocchio's wheels link both
     user = re.findall(r"^USER (\S+)", text, re.M)
     assert user and user[-1].split(":")[0] not in ("root", "0")
