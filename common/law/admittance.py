@@ -16,7 +16,7 @@ class AdmittanceState(NamedTuple):
     xdot: np.ndarray  # velocity [m/s]
 
 
-# The errors and the damping take and return per-axis floats, as in common/law/valve.py; the state is
+# The errors and the damping take and return per-axis floats, as common/law/floats.py says; the state is
 # kept in arrays, which the telemetry and the IK take.
 
 

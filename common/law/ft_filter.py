@@ -20,7 +20,7 @@ class FtFilter:
         self._sum = np.zeros(size)
         self._count = 0
         self.tare = np.zeros(size)
-        self.y = [0.0] * size  # the filter state, per-axis floats (common/law/valve.py)
+        self.y = [0.0] * size  # the filter state, per-axis floats (common/law/floats.py)
         self.frozen = False
         self._retare: list[np.ndarray] | None = None  # a re-tare's samples, while one is under way
 

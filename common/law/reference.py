@@ -10,7 +10,7 @@ from upaa.common.config import TaskConfig
 
 
 class Reference(NamedTuple):
-    """Per-axis floats, as the law takes them (common/law/valve.py)."""
+    """Per-axis floats, as the law takes them (common/law/floats.py)."""
 
     x_d: list[float]  # [m]
     xdot_d: list[float]  # [m/s]

@@ -59,7 +59,7 @@ def tick_flows(
     The braking axes (p_i < 0, Gamma* = 1 there) give energy back; phi gates it like the stored
     dissipation, so the tank can never be pushed past T+ (docs/paper.md, "The tank").
     """
-    # per-axis floats (common/law/valve.py); summed in index order, as np.sum(where=...) adds them
+    # per-axis floats (common/law/floats.py); summed in index order, as np.sum(where=...) adds them
     applied = [v * g * w for v, g, w in zip(xdot, gamma_star, w_bar, strict=True)]
     drawn = float(sum(a for a in applied if a > 0.0))
     braking = -float(sum(a for a in applied if a < 0.0))

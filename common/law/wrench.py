@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 from upaa.common.law.floats import dot
 
-# Per-axis floats in, lists out, as in common/law/valve.py.
+# Per-axis floats in, lists out, as common/law/floats.py says.
 
 
 def active_wrench(

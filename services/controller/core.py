@@ -215,7 +215,7 @@ class ControllerCore:
     def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray, st: KinState) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
         t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
-        # the law in per-axis floats (common/law/valve.py); arrays only for the telemetry and the IK
+        # the law in per-axis floats (common/law/floats.py); arrays only for the telemetry and the IK
         w_ext = self.ft.update(w_meas)
         x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
         x, xdot, kp = self.adm.x.tolist(), self.adm.xdot.tolist(), self.kp.tolist()
