@@ -35,7 +35,9 @@ SHORT = {"UPAA__ROBOT__ENV": "pointmass", "UPAA__TASK__DISTANCE": "0.2"}
 # The push test's: the 0.2 m push out, then back and forth, so that the robot still moves for the kill.
 PUSH = {**SHORT, "UPAA__TASK__BACK_AND_FORTH": "true", "UPAA__TASK__DURATION_S": "120"}
 RT_FILE = "deploy/compose.rt-cgroup.yml"
-MIN_TRAVEL_M = 0.05  # the 0.2 m push moves the box about 0.09 m (test_compose_emulation.py)
+# a 0.2 m push out moves the box about 0.08 m (test_compose_emulation.py); by the time the services are
+# healthy, the back-and-forth push has usually pushed it out more than once (0.17-0.22 m measured)
+MIN_TRAVEL_M = 0.05
 KILL_BUDGET_S = 0.100  # tests/integration/test_system.py's
 
 
