@@ -149,13 +149,15 @@ def test_kill_all_stops_every_robot(secure_router):
             s.close()
 
 
+# The newest message only: a copy() decodes every message held, which polled over a run of 20 000
+# ticks on a loaded 2-core machine took longer than the 30 s wait
 def running(system: System) -> bool:
-    limits = system.collector.limits.copy()
+    limits = system.collector.limits
     return bool(limits) and limits[max(limits)].lifecycle == Lifecycle.RUNNING
 
 
 def protective_stop(system: System) -> bool:
-    states = system.collector.state.copy()
+    states = system.collector.state
     return bool(states) and states[max(states)].safety_mode == 3  # PROTECTIVE_STOP
 
 

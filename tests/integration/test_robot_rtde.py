@@ -70,8 +70,8 @@ def test_ur_rtde_reads_the_running_stand_in_tick_for_tick() -> None:
         # the test's own subscriber (an ordinary process beside SCHED_FIFO services) may lag: wait
         # until it holds the newest tick the RTDE clients read, then index the Zenoh state by time
         newest_ts = max(s["ts"] for child in (default, explicit) for s in samples(child))
-        wait_until(lambda: max(st.timestamp for st in system.collector.state.copy().values()) >= newest_ts,
-                   30.0, "the test's subscriber to catch up")  # fmt: skip
+        states = system.collector.state  # the newest seq is the newest timestamp: one decode a poll
+        wait_until(lambda: states[max(states)].timestamp >= newest_ts, 30.0, "the subscriber to catch up")
         by_ts = {st.timestamp: st for st in system.collector.state.copy().values()}
         garbage = None
         for _ in range(20):  # metrics are refreshed every 250 ticks (0.5 s)
