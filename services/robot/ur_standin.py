@@ -50,6 +50,8 @@ class SimulatedUr:
         self.programs: collections.deque[str] = collections.deque()  # from the script port
         self.state = core.reset()
         self.stopped_t: float | None = None  # controller time of the last program stop, until the arm rests
+        self.stop_lead = 0.0  # the leading joint's commanded speed when that stop began [rad/s]
+        self.zero_t: float | None = None  # controller time at which the stop's command reached zero
 
     # -- one controller cycle --------------------------------------------------------------------
     def tick(self, late: bool = False) -> RobotState:
@@ -63,7 +65,7 @@ class SimulatedUr:
                     log.warning("script port: not ur_rtde's control script, not run (%d B)", len(program))
             while self.inputs:
                 self.script.write(self.inputs.popleft())
-            was_running = self.script.running
+            was_running, qd_before = self.script.running, self.core.qd_cmd  # the ramp makes a new array
             cycle = self.script.cycle(self.core.seq, late)
             if cycle.protective:
                 self.core.protective_stop()
@@ -72,24 +74,30 @@ class SimulatedUr:
             state = self.core.tick(cycle.speedj, self.script.running, False)
             if self.core.protective:
                 self.script.stop("protective stop")  # the program stops with the arm
-            self._log_stop(was_running, state)
+            self._log_stop(was_running, state, qd_before)
             runtime = RUNTIME_PLAYING if self.script.running else RUNTIME_STOPPED
             self.state = dataclasses.replace(state, runtime_state=runtime)
             return self.state
 
-    def _log_stop(self, was_running: bool, state: RobotState) -> None:
-        """A program stop, and then when the arm is at rest, in controller time (the tests read these)."""
+    def _log_stop(self, was_running: bool, state: RobotState, qd_before: np.ndarray) -> None:
+        """A program stop, and then when the arm is at rest (its command at zero, every joint measured
+        still), in controller time, with the command's ramp: the tests read these lines."""
         s, dt = self.script, self.core.dt
-        if self.stopped_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):
-            t = self.core.t - dt
-            log.info("arm at rest at t=%.3f s, %.1f ms after the program stop at t=%.3f s", t,
-                     1e3 * (t - self.stopped_t), self.stopped_t)  # fmt: skip
-            self.stopped_t = None
         if was_running and not s.running:
-            self.stopped_t = s.seq * dt
+            self.stopped_t, self.stop_lead = s.seq * dt, float(np.abs(qd_before).max())
             log.info("program stopped at t=%.3f s (%s); watchdog counted from t=%.3f s; last command "
                      "register write at t=%.3f s; %d late cycles so far", s.seq * dt, s.stop_reason,
                      s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip
+        if self.stopped_t is None:
+            return
+        t = self.core.t - dt  # the start of the tick that ended in this state
+        if self.zero_t is None and not self.core.qd_cmd.any():
+            self.zero_t = t
+        if self.zero_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):
+            log.info("arm at rest at t=%.3f s, %.1f ms after the program stop at t=%.3f s (the command "
+                     "ramped from %.4f rad/s to zero in %.1f ms)", t, 1e3 * (t - self.stopped_t),
+                     self.stopped_t, self.stop_lead, 1e3 * (self.zero_t - self.stopped_t))  # fmt: skip
+            self.stopped_t = self.zero_t = None
 
     # -- the dashboard ---------------------------------------------------------------------------
     def answer(self, line: str) -> str:

@@ -158,18 +158,20 @@ def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(tmp_path: Path) -> Non
                         continue  # a stall's watchdog stop before the SIGKILL
                     raise
                 break
-    kill_ms, resumed_s, write_gap_s, counted_s, rest_ms, line = figures
+    kill_ms, resumed_s, write_gap_s, counted_s, (rest_ms, lead, ramp_ms), line = figures
     print(
         f"\nkill -> stopped {kill_ms:.1f} ms; reset resumed {resumed_s:.2f} s after the stop; SIGKILL -> "
-        f"program stop {1e3 * write_gap_s:.1f} ms after the last write, arm at rest {rest_ms:.1f} ms "
-        f"later ({line})"
+        f"program stop {1e3 * write_gap_s:.1f} ms after the last write, the command ramped from "
+        f"{lead:.4f} rad/s to zero in {ramp_ms:.1f} ms, arm at rest {rest_ms:.1f} ms later ({line})"
     )
     assert kill_ms <= 100.0, f"stopped {kill_ms:.1f} ms after the kill"  # test_system.py's budget
     assert resumed_s >= c.robot.unlock_delay_s - 0.1  # refused for 5 s (less the stop's own time)
     period = 1.0 / c.robot.ur_watchdog_hz
     assert period < counted_s <= period + c.robot.dt_s + 1e-6, line  # 1/f plus a tick
-    # then the core's ramp at robot.protective_stop_decel from the joints' speeds (< 0.5 rad/s here)
-    assert rest_ms <= 1e3 * 0.5 / c.robot.protective_stop_decel + 2e3 * c.robot.dt_s, rest_ms
+    # then the core's ramp at robot.protective_stop_decel, to within the tick it ends in ...
+    assert lead > 0.0 and abs(ramp_ms - 1e3 * lead / c.robot.protective_stop_decel) <= 1e3 * c.robot.dt_s
+    # ... and the joint servo's settling below 1e-3 rad/s after it (< 80 ms: test_mujoco_plant.py)
+    assert rest_ms <= ramp_ms + 80.0 + 1e3 * c.robot.dt_s, (rest_ms, ramp_ms)
 
 
 def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
@@ -190,5 +192,7 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
     counted_s = float(m.group(1)) - float(m.group(3))  # the controller's clock, late cycles aside
     write_gap_s = float(m.group(1)) - float(m.group(4))
     rest = child.wait_for_line(rf"arm at rest at t=[\d.]+ s, ([\d.]+) ms after the program stop at "
-                               rf"t={re.escape(m.group(1))} s", 10.0)  # fmt: skip
-    return 1e3 * (t1 - t0), t_resumed - t1, write_gap_s, counted_s, float(rest.group(1)), m.group(0)
+                               rf"t={re.escape(m.group(1))} s \(the command ramped from ([\d.]+) rad/s to "
+                               rf"zero in ([\d.]+) ms\)", 10.0)  # fmt: skip
+    stop = tuple(float(rest.group(i)) for i in (1, 2, 3))  # rest_ms, lead [rad/s], ramp_ms
+    return 1e3 * (t1 - t0), t_resumed - t1, write_gap_s, counted_s, stop, m.group(0)
