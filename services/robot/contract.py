@@ -55,7 +55,8 @@ class SpeedjContract:
     """
 
     def __init__(self, n: int, qd_max: np.ndarray, robot: RobotConfig, counters: SpeedjCounters) -> None:
-        self.n, self.qd_max, self.accel_max, self.dt = n, qd_max, robot.accel_max, robot.dt_s
+        self.n, self.accel_max, self.dt = n, robot.accel_max, robot.dt_s
+        self.qd_limit = (qd_max + 1e-9).tolist()  # [rad/s] per joint, with the comparison's margin
         self.watchdog_ticks = watchdog_ticks(robot)
         self.counters = counters
         self.forget()
@@ -74,9 +75,10 @@ class SpeedjContract:
             return "speedj has non-numeric values"
         if qd.shape != (self.n,):
             return f"speedj qd must have {self.n} values, got shape {qd.shape}"
-        if not (np.isfinite(qd).all() and math.isfinite(a) and math.isfinite(t)):
+        values = qd.tolist()  # checked per joint in floats: numpy's per-call cost exceeds the work
+        if not (all(map(math.isfinite, values)) and math.isfinite(a) and math.isfinite(t)):
             return "speedj has non-finite values"
-        if (np.abs(qd) > self.qd_max + 1e-9).any():
+        if any(abs(v) > limit for v, limit in zip(values, self.qd_limit, strict=True)):
             return "speedj qd exceeds the joint speed limits"
         if not 0.0 < a <= self.accel_max:
             return f"speedj a must be in (0, {self.accel_max}] rad/s^2, got {a}"
