@@ -10,7 +10,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import tank
-from upaa.common.law.floats import clip  # np.clip on a float, bit for bit
+from upaa.common.law.floats import clip, dot  # numpy's clip and 3-vector dot, bit for bit
 from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
@@ -252,13 +252,16 @@ class SupervisorCore:
         s = self.cfg.supervisor
         if self._floor_breach:
             return "tank_floor"
-        applied = tel.xdot * tel.gamma_star * tel.w_bar
+        # per axis in floats, numpy's operations in its order (common/law/floats.py)
+        xdot, gamma_star, w_bar = tel.xdot.tolist(), tel.gamma_star.tolist(), tel.w_bar.tolist()
+        terms = [x * g * w for x, g, w in zip(xdot, gamma_star, w_bar, strict=True)]
         slot = tel.limits_seq % HISTORY
         if self._history_seq[slot] != tel.limits_seq:
             return "unknown_limits_seq"
-        if (applied > self._history[slot] + s.valve_tolerance_w + 1e-12 * np.abs(applied)).any():
+        tol, approved = s.valve_tolerance_w, self._history[slot].tolist()  # p_plus(k-1) of those limits
+        if any(a > p + tol + 1e-12 * abs(a) for a, p in zip(terms, approved, strict=True)):
             return "valve"
-        terms = applied.tolist()  # summed in index order, as np.sum(where=...) adds a 3-vector
+        # the applied power terms are summed in index order, as np.sum(where=...) adds a 3-vector
         expected_j = self.dt * float(sum(a for a in terms if a > 0.0))
         # summed while the telemetry is consecutive, so that a small steady under-report adds up
         self._energy_gap_j = (
@@ -279,31 +282,26 @@ class SupervisorCore:
 
     def _filter_power(self, st: RobotState) -> None:
         """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
-        force, speed = st.actual_TCP_force[:3], st.actual_TCP_speed[:3]
-        if finite(force) and finite(speed):
-            self.measured_power_w += self._power_a * (-float(force @ speed) - self.measured_power_w)
+        force, speed = st.actual_TCP_force.tolist()[:3], st.actual_TCP_speed.tolist()[:3]
+        if all(map(math.isfinite, force + speed)):
+            self.measured_power_w += self._power_a * (-dot(force, speed) - self.measured_power_w)
 
     def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
         """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
-        force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
-        if not (finite(force) and finite(speed) and finite(pos)):
+        force, speed = st.actual_TCP_force.tolist()[:3], st.actual_TCP_speed.tolist()[:3]
+        pos = st.actual_TCP_pose.tolist()[:3]
+        if not all(map(math.isfinite, force + speed + pos)):
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
         if self.measured_power_w > float(self.p_plus.sum()) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
-        if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
+        if math.sqrt(dot(speed, speed)) > s.tcp_speed_max:
             return "tcp_speed"
-        if float(np.sqrt(force @ force)) > s.contact_force_max_n:
+        if math.sqrt(dot(force, force)) > s.contact_force_max_n:
             return "contact_force"
-        p = pos.tolist()
-        below = any(a < lo for a, lo in zip(p, s.workspace_min, strict=True))
-        if below or any(a > hi for a, hi in zip(p, s.workspace_max, strict=True)):
+        below = any(a < lo for a, lo in zip(pos, s.workspace_min, strict=True))
+        if below or any(a > hi for a, hi in zip(pos, s.workspace_max, strict=True)):
             return "workspace"
         return ""
-
-
-def finite(v: np.ndarray) -> bool:
-    """Every entry finite (np.isfinite(v).all() without its per-call cost on a 3-vector)."""
-    return all(map(math.isfinite, v.tolist()))

@@ -1,11 +1,18 @@
-"""The law's per-axis float paths give numpy's bits: signed zeros and NaN included."""
+"""The per-axis float paths (the law, the supervisor's checks) give numpy's bits: signed zeros, NaN too."""
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 
+from upaa.common.config import load_config
 from upaa.common.law import adaptation, admittance, floats, power_bound, tank, valve, wrench
 from upaa.common.law.ft_filter import FtFilter
+from upaa.common.tick import initial_limits
+from upaa.common.wire.messages import SAFETY_MODE_NORMAL
+from upaa.services.robot.contract import robot_state
+from upaa.services.runs.inprocess import make_cores
+from upaa.services.supervisor.core import HISTORY, SupervisorCore
 
 SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.1, 5.0, np.nan, np.inf, -np.inf]
 
@@ -127,3 +134,73 @@ def test_the_controllers_law_in_floats_equals_its_array_form_bit_for_bit():
         u = rng.normal(0, 30, 3)
         y += f.a * (u - f.tare - y)
         assert same_bits(y, f.update(u))
+
+
+def state_reason_numpy(sup, st) -> str:
+    """SupervisorCore._check_state in the array form it replaced."""
+    s = sup.cfg.supervisor
+    force, speed, pos = st.actual_TCP_force[:3], st.actual_TCP_speed[:3], st.actual_TCP_pose[:3]
+    if not (np.isfinite(force).all() and np.isfinite(speed).all() and np.isfinite(pos).all()):
+        return "nonfinite_state"
+    if st.safety_mode != SAFETY_MODE_NORMAL:
+        return "robot_protective_stop"
+    if sup.measured_power_w > float(sup.p_plus.sum()) + s.power_margin_w:
+        return "measured_power"
+    if float(np.sqrt(speed @ speed)) > s.tcp_speed_max:
+        return "tcp_speed"
+    if float(np.sqrt(force @ force)) > s.contact_force_max_n:
+        return "contact_force"
+    if (pos < np.array(s.workspace_min)).any() or (pos > np.array(s.workspace_max)).any():
+        return "workspace"
+    return ""
+
+
+def test_the_supervisors_checks_in_floats_equal_their_array_forms_bit_for_bit():
+    """The state checks, the filtered F.v and the valve check with its applied power, against the numpy
+    forms they replaced; every reason occurs (positive controls), NaN and infinities included."""
+    cfg = load_config()
+    sup = SupervisorCore(cfg)
+    rng = np.random.default_rng(5)
+    special = np.array(SPECIAL)
+    reasons = set()
+    for i in range(4000):
+        vec = lambda scale: rng.normal(0, scale, 6)  # noqa: E731
+        force, speed, pose = vec(80.0), vec(0.4), vec(1.2)
+        for v in (force, speed, pose):
+            if rng.uniform() < 0.05:
+                v[rng.integers(3)] = rng.choice(special)
+        st = robot_state(0.0, i, np.zeros(6), np.zeros(6), pose, speed, force)
+        if rng.uniform() < 0.05:
+            st = replace(st, safety_mode=3)
+        bound_w = sup.p_plus.sum() + cfg.supervisor.power_margin_w  # the measured_power check's
+        sup.measured_power_w = float(rng.uniform(0.0, 1.1 * bound_w))
+        before = sup.measured_power_w
+        want = state_reason_numpy(sup, st)
+        assert sup._check_state(st) == want, st
+        reasons.add(want)
+        f, v = st.actual_TCP_force[:3], st.actual_TCP_speed[:3]
+        with np.errstate(invalid="ignore", over="ignore"):
+            filtered = before + sup._power_a * (-float(f @ v) - before)
+        sup._filter_power(st)
+        expect = filtered if np.isfinite(f).all() and np.isfinite(v).all() else before
+        assert same_bits(sup.measured_power_w, expect), st
+    assert reasons == {"", "nonfinite_state", "robot_protective_stop", "measured_power", "tcp_speed",
+                       "contact_force", "workspace"}  # fmt: skip
+    cores = make_cores(cfg)
+    tel0 = cores.controller.step(cores.robot.reset(), initial_limits(cfg), False).telemetry
+    valves = 0
+    for i in range(3000):
+        xdot, gs, w_bar = rng.normal(0, 0.3, 3), rng.uniform(0, 1, 3), rng.normal(0, 40, 3)
+        tel = replace(tel0, xdot=xdot, gamma_star=gs, w_bar=w_bar, limits_seq=i)
+        sup._history[i % HISTORY], sup._history_seq[i % HISTORY] = rng.uniform(0.0, 3.0, 3), i
+        sup._floor_breach, sup._consecutive, sup._energy_gap_j, sup._drawn_delta_j = False, True, 0.0, 0.0
+        applied = xdot * gs * w_bar
+        valve_np = (applied > sup._history[i % HISTORY] + cfg.supervisor.valve_tolerance_w
+                    + 1e-12 * np.abs(applied)).any()  # fmt: skip
+        reason = sup._check_telemetry(tel)
+        assert (reason == "valve") == valve_np, (applied, sup._history[i % HISTORY])
+        valves += valve_np
+        if not valve_np:  # the energy check's sum of the applied power, from the same terms
+            expected_j = sup.dt * float(sum(a for a in applied.tolist() if a > 0.0))
+            assert same_bits(sup._energy_gap_j, expected_j)
+    assert 0 < valves < 3000  # both outcomes occur
