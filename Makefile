@@ -9,6 +9,7 @@ $(BIN)/upaa: pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e ".[test]"
+	$(BIN)/python -c "import upaa.common.law.compiled, upaa.common.model.ik"  # fill numba's cache once
 	touch $(BIN)/upaa
 
 setup: $(BIN)/upaa

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numba.extending import register_jitable
 
 DAMPING_VARIANTS = ("paper", "critical")
 
@@ -16,48 +16,56 @@ class AdmittanceState(NamedTuple):
     xdot: np.ndarray  # velocity [m/s]
 
 
-# The errors and the damping take and return per-axis floats, as common/law/floats.py says; the state is
-# kept in arrays, which the telemetry and the IK take.
+# Per-axis loops over vectors in, arrays out: plain Python that numba also compiles (common/law/floats.py
+# says why, common/law/compiled.py how).
 
 
-def pose_error(x_d: Sequence[float], x: Sequence[float]) -> list[float]:
+@register_jitable
+def pose_error(x_d, x) -> np.ndarray:
     """x_err = x_d - x, eq. (4) [m]."""
-    return [a - b for a, b in zip(x_d, x, strict=True)]
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = x_d[i] - x[i]
+    return out
 
 
-def sliding_error(x_err: Sequence[float], xdot_err: Sequence[float], delta: float) -> list[float]:
+@register_jitable
+def sliding_error(x_err, xdot_err, delta: float) -> np.ndarray:
     """eps = xdot_err + delta * x_err, eq. (5) [m/s]."""
-    return [v + delta * e for e, v in zip(x_err, xdot_err, strict=True)]
+    out = np.empty(len(x_err))
+    for i in range(len(x_err)):
+        out[i] = xdot_err[i] + delta * x_err[i]
+    return out
 
 
-def damping_kd(kp: Sequence[float], mass_kg: Sequence[float], variant: str) -> list[float]:
+@register_jitable
+def damping_kd(kp, mass_kg, variant: str) -> np.ndarray:
     """Kd [N s/m], eq. (7): "paper" is 2*sqrt(Kp) as printed; "critical" is 2*sqrt(Kp*M).
 
     With M = 7 kg the paper's form is a damping ratio of 1/sqrt(7) = 0.38 (docs/paper.md). Kp is never
     negative (controller.kp0 >= 0 bounds it below, eq. 23's clamp).
     """
-    if variant == "paper":
-        return [2.0 * math.sqrt(k) for k in kp]
-    if variant == "critical":
-        return [2.0 * math.sqrt(k * m) for k, m in zip(kp, mass_kg, strict=True)]
-    raise ValueError(f"damping variant must be one of {DAMPING_VARIANTS}, got {variant!r}")
+    if variant != "paper" and variant != "critical":
+        raise ValueError("damping variant must be one of ('paper', 'critical')")
+    out = np.empty(len(kp))
+    for i in range(len(kp)):
+        out[i] = 2.0 * math.sqrt(kp[i]) if variant == "paper" else 2.0 * math.sqrt(kp[i] * mass_kg[i])
+    return out
 
 
-def euler_step(
-    s: AdmittanceState, w_c_star: Sequence[float], w_ext: Sequence[float], mass_kg: Sequence[float], dt: float
-) -> AdmittanceState:
+@register_jitable
+def euler_step(s: AdmittanceState, w_c_star, w_ext, mass_kg, dt: float) -> AdmittanceState:
     """Eq. (2): xdot(k+1) = xdot(k) + dt/M (w_c* + w_ext); x(k+1) = x(k) + dt xdot(k+1).
 
     The kinetic energy then changes by exactly dt xdot(k).F + dt^2 |F|^2 / (2M) per axis
     (F = w_c* + w_ext): the second term is the discrete residual the passivity test allows.
     """
-    xdot = [
-        v + (dt / m) * (wc + we)
-        for v, m, wc, we in zip(s.xdot.tolist(), mass_kg, w_c_star, w_ext, strict=True)
-    ]
-    return AdmittanceState(
-        np.array([x + dt * v for x, v in zip(s.x.tolist(), xdot, strict=True)]), np.array(xdot)
-    )
+    n = len(s.x)
+    x, xdot = np.empty(n), np.empty(n)
+    for i in range(n):
+        xdot[i] = s.xdot[i] + (dt / mass_kg[i]) * (w_c_star[i] + w_ext[i])
+        x[i] = s.x[i] + dt * xdot[i]
+    return AdmittanceState(x, xdot)
 
 
 def kinetic_energy(xdot: np.ndarray, mass_kg: np.ndarray) -> float:

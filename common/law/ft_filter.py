@@ -5,13 +5,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
+
+
+@register_jitable
+def low_pass(y, u, tare, a: float) -> np.ndarray:
+    """y(k) = y(k-1) + a ((u(k) - tare) - y(k-1)), per axis: one step of the tared, filtered wrench [N]."""
+    out = np.empty(len(y))
+    for i in range(len(y)):
+        out[i] = y[i] + a * ((u[i] - tare[i]) - y[i])
+    return out
 
 
 class FtFilter:
     """Averages samples into the tare until frozen, then low-passes (sample - tare).
 
     y(k) = y(k-1) + a (u(k) - y(k-1)), a = 1 - exp(-2 pi f_c dt): a first-order low-pass with
-    cut-off f_c [Hz], exact for a zero-order-held input.
+    cut-off f_c [Hz], exact for a zero-order-held input. low_pass takes that step; the controller's
+    compiled tick takes it on self.y (common/law/compiled.py).
     """
 
     def __init__(self, size: int, cutoff_hz: float, dt: float, tare_samples: int) -> None:
@@ -20,7 +31,7 @@ class FtFilter:
         self._sum = np.zeros(size)
         self._count = 0
         self.tare = np.zeros(size)
-        self.y = [0.0] * size  # the filter state, per-axis floats (common/law/floats.py)
+        self.y = np.zeros(size)  # the filter state [N]
         self.frozen = False
         self._retare: list[np.ndarray] | None = None  # a re-tare's samples, while one is under way
 
@@ -52,7 +63,7 @@ class FtFilter:
         if len(self._retare) < self.tare_samples:
             return False
         tare = np.mean(self._retare, axis=0)
-        self.y = [0.0] * len(self.y)
+        self.y = np.zeros(len(self.y))
         self.tare, self._retare = tare, None
         return True
 
@@ -60,13 +71,5 @@ class FtFilter:
         """A re-tare cut short (the run started): the old tare stays."""
         self._retare = None
 
-    def update(self, u: np.ndarray) -> list[float]:
-        """Filter one tared sample; returns the new filter state."""
-        a = self.a
-        self.y = [
-            y + a * ((v - t) - y) for y, v, t in zip(self.y, u.tolist(), self.tare.tolist(), strict=True)
-        ]
-        return self.y
-
     def reset_output(self) -> None:
-        self.y = [0.0] * len(self.y)
+        self.y = np.zeros(len(self.y))

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import NamedTuple
+
+from numba.extending import register_jitable
 
 from upaa.common.config import TankConfig
 
@@ -45,25 +46,21 @@ def phi_of(tank_energy_j: float, cfg: TankConfig) -> float:
     return cosine_band((cfg.t_max_j - tank_energy_j) / cfg.phi_band_j)
 
 
-def tick_flows(
-    xdot: Sequence[float],
-    w_bar: Sequence[float],
-    gamma_star: Sequence[float],
-    d_w: float,
-    phi: float,
-    eta: float,
-    dt: float,
-) -> TankFlows:
+@register_jitable
+def tick_flows(xdot, w_bar, gamma_star, d_w: float, phi: float, eta: float, dt: float) -> TankFlows:
     """Energies of T_dot = phi*eta*d - xdot^T Gamma* w_bar (eq. 17 with eq. 20) over one tick.
 
     The braking axes (p_i < 0, Gamma* = 1 there) give energy back; phi gates it like the stored
     dissipation, so the tank can never be pushed past T+ (docs/paper.md, "The tank").
     """
-    # per-axis floats (common/law/floats.py); summed in index order, as np.sum(where=...) adds them
-    applied = [v * g * w for v, g, w in zip(xdot, gamma_star, w_bar, strict=True)]
-    drawn = float(sum(a for a in applied if a > 0.0))
-    braking = -float(sum(a for a in applied if a < 0.0))
-    return TankFlows(drawn_j=dt * drawn, offered_j=dt * phi * (eta * d_w + braking))
+    drawn_w, braking_w = 0.0, 0.0  # summed in index order, as np.sum(where=...) adds them
+    for i in range(len(xdot)):
+        applied_w = xdot[i] * gamma_star[i] * w_bar[i]
+        if applied_w > 0.0:
+            drawn_w += applied_w
+        if applied_w < 0.0:
+            braking_w += applied_w
+    return TankFlows(dt * drawn_w, dt * phi * (eta * d_w - braking_w))
 
 
 def apply_flows(tank_energy_j: float, flows: TankFlows, cfg: TankConfig) -> TankStep:

@@ -3,22 +3,26 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+
+import numpy as np
+from numba.extending import register_jitable
 
 from upaa.common.law.floats import dot
 
-# Per-axis floats in, lists out, as common/law/floats.py says.
+# Per-axis loops over vectors in, arrays out, as common/law/floats.py says.
 
 
-def active_wrench(
-    kp: Sequence[float], x_err: Sequence[float], kd: Sequence[float], xdot_d: Sequence[float],
-    w_ff: Sequence[float],
-) -> list[float]:  # fmt: skip
+@register_jitable
+def active_wrench(kp, x_err, kd, xdot_d, w_ff) -> np.ndarray:
     """w_bar = Kp x_err + Kd xdot_d + w_ff [N]: eq. (8) is w_bar - Kd xdot (docs/paper.md, eq. 8)."""
-    return [k * e + d * v + f for k, e, d, v, f in zip(kp, x_err, kd, xdot_d, w_ff, strict=True)]
+    out = np.empty(len(kp))
+    for i in range(len(kp)):
+        out[i] = kp[i] * x_err[i] + kd[i] * xdot_d[i] + w_ff[i]
+    return out
 
 
-def clamp_norm(w: Sequence[float], limit_n: float) -> Sequence[float]:
+@register_jitable
+def clamp_norm(w, limit_n: float):
     """Scale w so that |w| <= limit_n [N], keeping its direction (quasi-static force clamp); w itself
     when it is within the limit.
 
@@ -26,19 +30,28 @@ def clamp_norm(w: Sequence[float], limit_n: float) -> Sequence[float]:
     dissipative -Kd xdot acts on top of it and only ever opposes the motion.
     """
     norm = math.sqrt(dot(w, w))
-    if norm > limit_n:
-        scale = limit_n / norm
-        return [v * scale for v in w]
-    return w
+    if not norm > limit_n:
+        return w
+    scale = limit_n / norm
+    out = np.empty(len(w))
+    for i in range(len(w)):
+        out[i] = w[i] * scale
+    return out
 
 
-def dissipated_power(xdot: Sequence[float], kd: Sequence[float]) -> float:
-    """d = xdot^T Kd xdot >= 0 [W], eq. (13)."""
-    return dot(xdot, [k * v for k, v in zip(kd, xdot, strict=True)])
+@register_jitable
+def dissipated_power(xdot, kd) -> float:
+    """d = xdot^T Kd xdot >= 0 [W], eq. (13): the products added in index order, as numpy's dot."""
+    s = 0.0
+    for i in range(len(xdot)):
+        s += xdot[i] * (kd[i] * xdot[i])
+    return s
 
 
-def saturated_wrench(
-    gamma_star: Sequence[float], w_bar: Sequence[float], kd: Sequence[float], xdot: Sequence[float]
-) -> list[float]:
+@register_jitable
+def saturated_wrench(gamma_star, w_bar, kd, xdot) -> np.ndarray:
     """w_c* = Gamma* w_bar - Kd xdot [N], eq. (21)."""
-    return [g * w - k * v for g, w, k, v in zip(gamma_star, w_bar, kd, xdot, strict=True)]
+    out = np.empty(len(w_bar))
+    for i in range(len(w_bar)):
+        out[i] = gamma_star[i] * w_bar[i] - kd[i] * xdot[i]
+    return out

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
 import numpy as np
 import pinocchio as pin
+from numba import njit, types
 
 from upaa.common.config import ControllerConfig
 from upaa.common.model.kinematics import KinState
@@ -57,6 +57,7 @@ def solve(
     close the loop on the pose so integration drift and the damping bias cannot accumulate; the
     speed limit is met by scaling the whole vector, which keeps the TCP direction.
     """
+    v_des, p_des = np.array(v_des, dtype=float), np.array(p_des, dtype=float)  # the IK's exact types
     return solve_at(kin.evaluate(q), kin.qd_max, v_des, p_des, R_des, damping, pos_gain, rot_gain)
 
 
@@ -71,41 +72,54 @@ def solve_at(
     rot_gain: float,
 ) -> IkResult:
     """solve() from a kinematic state already evaluated at q (the controller evaluates it once a tick)."""
-    pos_err = np.asarray(p_des, dtype=float) - st.p
-    rot_err = pin.log3(np.asarray(R_des, dtype=float) @ st.R.T)
-    # the twist in plain floats (the same IEEE operations as numpy's, without its per-call cost)
-    (vx, vy, vz), (ex, ey, ez), (rx, ry, rz) = (
-        np.asarray(v_des, dtype=float).tolist(),
-        pos_err.tolist(),
-        rot_err.tolist(),
-    )
-    twist = np.array(
-        (
-            vx + pos_gain * ex,
-            vy + pos_gain * ey,
-            vz + pos_gain * ez,
-            rot_gain * rx,
-            rot_gain * ry,
-            rot_gain * rz,
-        )
-    )
+    # R_des R^T, J J^T and J^T x by ndarray.dot: the same BLAS calls as @, at half its per-call cost
+    rot_err = pin.log3(np.asarray(R_des, dtype=float).dot(st.R.T))
     J = st.J
-    A = J @ J.T
-    A += _damping_diagonal(damping)  # + lambda^2 I; off the diagonal x + 0.0 is x (a -0.0 becomes 0.0)
-    qd = J.T @ _solve(A, twist)
-    ratio = max([abs(v) / m for v, m in zip(qd.tolist(), qd_max.tolist(), strict=True)])
-    if ratio > 1.0:
-        scale = 1.0 / ratio
-        return IkResult(qd * scale, pos_err, rot_err, scale)
-    return IkResult(qd, pos_err, rot_err, 1.0)  # qd * 1.0 is qd, bit for bit
+    A = J.dot(J.T)
+    twist, pos_err = _twist(v_des, p_des, st.p, rot_err, pos_gain, rot_gain, A, damping * damping)
+    qd, scale = _limited(J.T.dot(_solve(A, twist)), qd_max)
+    return IkResult(qd, pos_err, rot_err, scale)
 
 
-@functools.lru_cache(maxsize=8)
-def _damping_diagonal(damping: float) -> np.ndarray:
-    """lambda^2 I (6x6), made once per damping value; read-only, since it is shared."""
-    d = np.diag(np.full(6, damping * damping))
-    d.flags.writeable = False
-    return d
+# The IK's per-element steps, compiled (numba; one explicit signature of exact types, so a call takes
+# numba's fast path, loaded from its cache at import): the same IEEE operations in the same order as the
+# numpy forms they replaced, without their per-call cost.
+_VEC = types.float64[::1]
+_MAT = types.float64[:, ::1]
+
+
+@njit(types.Tuple((types.float64[::1], types.float64[::1]))(
+    _VEC, _VEC, _VEC, _VEC, types.float64, types.float64, _MAT, types.float64
+), cache=True)  # fmt: skip
+def _twist(v_des, p_des, p, rot_err, pos_gain, rot_gain, A, damping_sq):
+    """[v_des + kp (p_des - p); kr rot_err], and A + lambda^2 I in place (off the diagonal, + 0.0 as
+    numpy's add of the diagonal matrix does: a -0.0 becomes 0.0). Returns the twist and p_des - p."""
+    pos_err = np.empty(3)
+    twist = np.empty(6)
+    for i in range(3):
+        pos_err[i] = p_des[i] - p[i]
+        twist[i] = v_des[i] + pos_gain * pos_err[i]
+        twist[3 + i] = rot_gain * rot_err[i]
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            A[i, j] = A[i, j] + (damping_sq if i == j else 0.0)
+    return twist, pos_err
+
+
+@njit(types.Tuple((types.float64[::1], types.float64))(_VEC, _VEC), cache=True)
+def _limited(qd, qd_max):
+    """qd scaled as a whole so that every |qd_i| <= qd_max_i (the direction kept), and the scale; the
+    largest ratio found as Python's max() finds it (a NaN is not scaled: the controller zeroes it)."""
+    ratio = abs(qd[0]) / qd_max[0]
+    for i in range(1, len(qd)):
+        r = abs(qd[i]) / qd_max[i]
+        if r > ratio:
+            ratio = r
+    out = np.empty(len(qd))
+    scale = 1.0 / ratio if ratio > 1.0 else 1.0
+    for i in range(len(qd)):
+        out[i] = qd[i] * scale if ratio > 1.0 else qd[i]  # qd * 1.0 is qd, bit for bit
+    return out, scale
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:

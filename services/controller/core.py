@@ -10,8 +10,7 @@ import numpy as np
 
 from upaa.common import faults
 from upaa.common.config import Config
-from upaa.common.law import adaptation, admittance, tank, valve, wrench
-from upaa.common.law.floats import dot
+from upaa.common.law import adaptation, admittance, compiled
 from upaa.common.law.ft_filter import FtFilter
 from upaa.common.law.reference import reference_at
 from upaa.common.model import ik, kinematics
@@ -71,6 +70,7 @@ class ControllerCore:
         self.mass = axes(c.mass_kg).tolist()
         self.gains = adaptation_gains(c)
         self.ft = FtFilter(M_AXES, cfg.ft.filter_hz, self.dt, cfg.ft.tare_ticks)
+        self.law = compiled.law_constants(self.ft.a, c, self.dt, self.mass, self.gains)
         self.kp = np.array(self.gains.kp0)
         self.w_ff = np.zeros(M_AXES)
         self.adm = admittance.AdmittanceState(np.zeros(M_AXES), np.zeros(M_AXES))
@@ -111,6 +111,7 @@ class ControllerCore:
             self.origin = self.origin + np.subtract(was.x_d, now.x_d)
         self.cfg, self.gains, self.param_tick = cfg, adaptation_gains(cfg.controller), self.params.param_tick
         self.ft.set_cutoff(cfg.ft.filter_hz, self.dt)
+        self.law = compiled.law_constants(self.ft.a, cfg.controller, self.dt, self.mass, self.gains)
 
     def anchor(self, p_meas: np.ndarray, r_meas: np.ndarray) -> None:
         """Re-anchor the admittance to the measured pose with zero velocity; x_d restarts there."""
@@ -199,8 +200,8 @@ class ControllerCore:
         self.anchor(st.p, st.R)
         x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
         zeros, ones = np.zeros(M_AXES), np.ones(M_AXES)
-        kd = np.array(admittance.damping_kd(self.kp.tolist(), self.mass, self.cfg.controller.damping))
-        x_err = np.array(admittance.pose_error(x_d, self.adm.x.tolist()))
+        kd = admittance.damping_kd(self.kp.tolist(), self.mass, self.cfg.controller.damping)
+        x_err = admittance.pose_error(x_d, self.adm.x.tolist())
         tel = Telemetry(
             seq=state.seq, limits_seq=limits.seq, running=False,
             x=self.adm.x, x_d=np.array(x_d), xdot=zeros, xdot_d=np.array(xdot_d), x_err=x_err,
@@ -215,44 +216,32 @@ class ControllerCore:
     def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray, st: KinState) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
         t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
-        # the law in per-axis floats (common/law/floats.py); arrays only for the telemetry and the IK
-        w_ext = self.ft.update(w_meas)
-        x_d, xdot_d = reference_at(self.cfg.task, self.origin, self.tau)
-        x, xdot, kp = self.adm.x.tolist(), self.adm.xdot.tolist(), self.kp.tolist()
-        x_err = admittance.pose_error(x_d, x)  # (4)
-        xdot_err = [vd - v for vd, v in zip(xdot_d, xdot, strict=True)]
-        eps = admittance.sliding_error(x_err, xdot_err, c.delta)  # (5)
-        kd = admittance.damping_kd(kp, self.mass, c.damping)  # (7)
-        w_bar = wrench.clamp_norm(
-            wrench.active_wrench(kp, x_err, kd, xdot_d, self.w_ff.tolist()), c.force_limit_n
-        )
-        p = valve.requested_power(xdot, w_bar)  # (13)
-        gamma = valve.valve_gain(p, limits.p_plus_w.tolist())  # (19)
-        room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
+        x_d, xdot_d = (np.array(v) for v in reference_at(self.cfg.task, self.origin, self.tau))
         alpha = 1.0 if faults.active(self.fault_alpha, t_s) else limits.alpha
-        gamma_star = valve.applied_gain(gamma, p, alpha, room_j, dt)
-        if faults.active(self.fault_exceed, t_s):
-            gamma_star = [1.0] * M_AXES
-        w_c_star = wrench.saturated_wrench(gamma_star, w_bar, kd, xdot)  # (21)
-        d = wrench.dissipated_power(xdot, kd)
-        flows = tank.tick_flows(xdot, w_bar, gamma_star, d, limits.phi, c.eta, dt)  # (20)
-        self.drawn_j += 0.5 * flows.drawn_j if faults.active(self.fault_underreport, t_s) else flows.drawn_j
-        self.stored_j += flows.offered_j
-        if math.sqrt(dot(x_err, x_err)) <= c.max_x_err_m:
+        room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
+        o = np.empty((compiled.ROWS, M_AXES))  # the law's vectors, one compiled call (common/law/compiled.py)
+        d, drawn_j, offered_j, x_err_m = compiled.running_tick(
+            np.array(w_meas), self.ft.y, self.ft.tare, self.adm.x, self.adm.xdot, self.kp, self.w_ff,
+            x_d, xdot_d, np.array(limits.p_plus_w), self.law.scalars, self.law.axes, alpha, room_j,
+            limits.phi, faults.active(self.fault_exceed, t_s), o,
+        )  # fmt: skip
+        self.ft.y = o[compiled.W_EXT]
+        self.drawn_j += 0.5 * drawn_j if faults.active(self.fault_underreport, t_s) else drawn_j
+        self.stored_j += offered_j
+        if x_err_m <= c.max_x_err_m:
             self.tau += dt  # x_d pauses while the tool lags too far behind
         limits_seq = limits.seq + faults.NEVER_SENT if faults.active(self.fault_stale, t_s) else limits.seq
-        A = np.array
+        C = compiled
         tel = Telemetry(
             seq=state.seq, limits_seq=limits_seq, running=True,
-            x=self.adm.x, x_d=A(x_d), xdot=self.adm.xdot, xdot_d=A(xdot_d), x_err=A(x_err), eps=A(eps),
-            w_ext=A(w_ext), w_bar=A(w_bar), kd=A(kd), kp=self.kp, w_ff=self.w_ff, p=A(p), gamma=A(gamma),
-            gamma_star=A(gamma_star), alpha=limits.alpha, w_c_star=A(w_c_star), d=d, drawn_j=self.drawn_j,
-            stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare, param_tick=self.param_tick,
+            x=self.adm.x, x_d=x_d, xdot=self.adm.xdot, xdot_d=xdot_d, x_err=o[C.X_ERR], eps=o[C.EPS],
+            w_ext=o[C.W_EXT], w_bar=o[C.W_BAR], kd=o[C.KD], kp=self.kp, w_ff=self.w_ff, p=o[C.P],
+            gamma=o[C.GAMMA], gamma_star=o[C.GAMMA_STAR], alpha=limits.alpha, w_c_star=o[C.W_C_STAR], d=d,
+            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
+            param_tick=self.param_tick,
         )  # fmt: skip
-        self.adm = admittance.euler_step(self.adm, w_c_star, w_ext, self.mass, dt)  # (2)
-        self.kp, self.w_ff = adaptation.adapt(
-            c.adaptation, self.kp, self.w_ff, eps, gamma_star, self.gains, dt
-        )
+        self.adm = admittance.AdmittanceState(o[C.X_NEXT], o[C.XDOT_NEXT])  # (2)
+        self.kp, self.w_ff = o[C.KP_NEXT], o[C.W_FF_NEXT]  # (6) / (23)
         qd = self.ik(st, self.adm.xdot, self.adm.x, self.r_des)
         return ControllerOutput(self._speedj(state, qd), tel)
 
@@ -263,7 +252,7 @@ class ControllerCore:
 
 
 def adaptation_gains(c) -> adaptation.AdaptationGains:
-    """The gains of eqs. (6)/(23) and their saturations, per axis (floats)."""
+    """The gains of eqs. (6)/(23) and their saturations, per axis."""
     return adaptation.AdaptationGains(*(
-        axes(v).tolist() for v in (c.beta_p, c.gamma_p, c.beta_f, c.gamma_f, c.kp0, c.kp_max, c.w_ff_max_n)
+        axes(v) for v in (c.beta_p, c.gamma_p, c.beta_f, c.gamma_f, c.kp0, c.kp_max, c.w_ff_max_n)
     ))  # fmt: skip

@@ -116,7 +116,7 @@ def test_eq6_and_eq23_adaptation_by_hand():
     assert a23.kp[0] == pytest.approx(30 + dt * (0.25 * 80 * 0.5 - 8))
     assert a23.w_ff[0] == pytest.approx(1 + dt * (0.25 * 200 * -0.5 - 10 * 1))
     none = adaptation.adapt("none", kp, w_ff, eps, np.array([0.25]), GAINS, dt)
-    assert none.kp is kp and none.w_ff is w_ff
+    assert none.kp.tolist() == kp.tolist() and none.w_ff.tolist() == w_ff.tolist()  # unchanged (copies)
 
 
 def test_adaptation_clamps_without_windup():

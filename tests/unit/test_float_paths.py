@@ -1,13 +1,25 @@
-"""The per-axis float paths (the law, the supervisor's checks) give numpy's bits: signed zeros, NaN too."""
+"""Per-element paths (the law compiled or not, the IK, the supervisor's checks) give numpy's bits, NaN too."""
 
 import itertools
 from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 
 from upaa.common.config import load_config
-from upaa.common.law import adaptation, admittance, floats, power_bound, tank, valve, wrench
+from upaa.common.law import (
+    adaptation,
+    admittance,
+    compiled,
+    floats,
+    ft_filter,
+    power_bound,
+    tank,
+    valve,
+    wrench,
+)
 from upaa.common.law.ft_filter import FtFilter
+from upaa.common.model import ik, kinematics
 from upaa.common.tick import initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL
 from upaa.services.robot.contract import robot_state
@@ -53,8 +65,9 @@ def valve_numpy(p, p_plus, alpha, room_j, dt):
     inject = p > 0.0
     gs = np.where(inject, alpha * gamma, gamma)
     draw_j = dt * float(sum(v for v, i in zip((gs * p).tolist(), inject.tolist(), strict=True) if i))
+    room_j = max(room_j, 0.0)  # a tank below T- gives nothing
     if draw_j > room_j:
-        gs = np.where(inject, gs * (max(room_j, 0.0) / draw_j), gs)
+        gs = np.where(inject, gs * (room_j / draw_j), gs)
     return gamma, gs
 
 
@@ -133,7 +146,78 @@ def test_the_controllers_law_in_floats_equals_its_array_form_bit_for_bit():
     for _ in range(200):
         u = rng.normal(0, 30, 3)
         y += f.a * (u - f.tare - y)
-        assert same_bits(y, f.update(u))
+        f.y = ft_filter.low_pass(f.y, u, f.tare, f.a)
+        assert same_bits(y, f.y)
+
+
+def running_tick_numpy(w_meas, y, tare, x, xdot, kp, w_ff, x_d, xdot_d, p_plus, k, g, alpha, room_j, phi,
+                       exceed):  # fmt: skip
+    """The law of one RUNNING tick in numpy, as ControllerCore._run computed it before it was compiled."""
+    with np.errstate(all="ignore"):
+        w_ext = y + k["a"] * ((w_meas - tare) - y)
+        x_err = x_d - x
+        eps = (xdot_d - xdot) + k["delta"] * x_err
+        kd = 2.0 * np.sqrt(kp * k["mass"]) if k["damping"] == "critical" else 2.0 * np.sqrt(kp)
+        w_bar = kp * x_err + kd * xdot_d + w_ff
+        norm = float(np.sqrt(w_bar @ w_bar))
+        w_bar = w_bar * (k["limit"] / norm) if norm > k["limit"] else w_bar
+        p = xdot * w_bar
+        gamma, gs = valve_numpy(p, p_plus, alpha, room_j, k["dt"])
+        gs = np.ones(3) if exceed else gs
+        w_c_star = gs * w_bar - kd * xdot
+        d = float(xdot @ (kd * xdot))
+        applied = (xdot * gs * w_bar).tolist()
+        drawn_j = k["dt"] * float(sum(a for a in applied if a > 0.0))
+        braking = -float(sum(a for a in applied if a < 0.0))
+        offered_j = k["dt"] * phi * (k["eta"] * d + braking)
+        xdot_n = xdot + (k["dt"] / k["mass"]) * (w_c_star + w_ext)
+        x_n = x + k["dt"] * xdot_n
+        if k["law"] == "none":
+            kp_n, w_ff_n = kp, w_ff
+        else:
+            kp_n, w_ff_n = adapt_numpy(k["law"], kp, w_ff, eps, gs, g, k["dt"])
+        rows = (w_ext, x_err, eps, kd, w_bar, p, gamma, gs, w_c_star, x_n, xdot_n, kp_n, w_ff_n)
+        return np.array(rows), (d, drawn_j, offered_j, float(np.sqrt(x_err @ x_err)))
+
+
+def test_the_compiled_running_tick_equals_the_laws_numpy_form_bit_for_bit():
+    """common/law/compiled.py's one-call tick against the numpy law it replaced: every row and scalar, for
+    each adaptation law and damping variant, with the force clamp, the valve, the tank cap and the exceed
+    fault all occurring, and NaN, infinities and signed zeros in the inputs."""
+    rng = np.random.default_rng(6)
+    cfg = load_config()
+    seen = {"clamped": 0, "valve": 0, "capped": 0, "nonfinite": 0}
+    for i in range(3000):
+        law, damping = ("none", "eq6", "eq23")[i % 3], ("paper", "critical")[i % 2]
+        c = replace(
+            cfg.controller, adaptation=law, damping=damping, force_limit_n=float(rng.uniform(20, 200))
+        )
+        gain = lambda: np.abs(rng.normal(0, 50, 3)) * (rng.uniform(size=3) > 0.2)  # noqa: E731 - some 0
+        g = adaptation.AdaptationGains(gain(), gain(), gain(), gain(), gain(), gain() + 100, gain())
+        mass = rng.uniform(0.5, 10, 3)
+        k = {"a": float(rng.uniform(0, 1)), "delta": c.delta, "limit": c.force_limit_n, "eta": c.eta,
+             "dt": 0.002, "damping": damping, "law": law, "mass": mass}  # fmt: skip
+        vecs = [rng.normal(0, s, 3) for s in (60, 20, 1, 0.5, 0.3, 0.0, 30, 0.5, 0.3)]
+        vecs[5] = rng.uniform(0, 5000, 3) * (rng.uniform(size=3) > 0.1)  # kp
+        if rng.uniform() < 0.05:
+            vecs[rng.integers(9)][rng.integers(3)] = rng.choice(np.array(SPECIAL))
+        w_meas, y, tare, x, xdot, kp, w_ff, x_d, xdot_d = vecs
+        p_plus = np.abs(rng.normal(0, 1, 3))
+        alpha, room_j, phi = float(rng.uniform(0, 1)), float(rng.uniform(-0.001, 0.01)), float(rng.uniform())
+        exceed = bool(rng.uniform() < 0.1)
+        want_rows, want = running_tick_numpy(w_meas, y, tare, x, xdot, kp, w_ff, x_d, xdot_d, p_plus, k, g,
+                                             alpha, room_j, phi, exceed)  # fmt: skip
+        lc = compiled.law_constants(k["a"], c, 0.002, mass, g)
+        o = np.empty((compiled.ROWS, 3))
+        got = compiled.running_tick(w_meas, y, tare, x, xdot, kp, w_ff, x_d, xdot_d, p_plus, lc.scalars,
+                                    lc.axes, alpha, room_j, phi, exceed, o)  # fmt: skip
+        assert same_bits(want_rows, o), (i, want_rows - o)
+        assert same_bits(want, got), (i, want, got)
+        seen["clamped"] += bool(want_rows[compiled.W_BAR] @ want_rows[compiled.W_BAR] >= c.force_limit_n**2)
+        seen["valve"] += bool((want_rows[compiled.GAMMA] < 1.0).any())
+        seen["capped"] += bool(room_j < 0.0 or (want_rows[compiled.GAMMA_STAR] < alpha - 1e-12).any())
+        seen["nonfinite"] += not np.isfinite(want_rows).all()
+    assert all(n > 30 for n in seen.values()), seen  # each branch is exercised
 
 
 def state_reason_numpy(sup, st) -> str:
@@ -204,3 +288,35 @@ def test_the_supervisors_checks_in_floats_equal_their_array_forms_bit_for_bit():
             expected_j = sup.dt * float(sum(a for a in applied.tolist() if a > 0.0))
             assert same_bits(sup._energy_gap_j, expected_j)
     assert 0 < valves < 3000  # both outcomes occur
+
+
+def ik_numpy(st, qd_max, v_des, p_des, R_des, damping, pos_gain, rot_gain):
+    """ik.solve_at in the numpy form it had before its per-element steps were compiled."""
+    pos_err = p_des - st.p
+    rot_err = pin.log3(R_des @ st.R.T)
+    twist = np.concatenate([v_des + pos_gain * pos_err, rot_gain * rot_err])
+    A = st.J @ st.J.T
+    A += np.diag(np.full(6, damping * damping))
+    qd = st.J.T @ np.linalg.solve(A, twist)
+    ratio = max([abs(v) / m for v, m in zip(qd.tolist(), qd_max.tolist(), strict=True)])
+    return (qd * (1.0 / ratio), 1.0 / ratio) if ratio > 1.0 else (qd, 1.0), pos_err, rot_err
+
+
+def test_the_ik_equals_its_numpy_form_bit_for_bit():
+    """ik.solve_at (ndarray.dot for the BLAS products, the twist and the speed limit compiled) against the
+    numpy form it replaced, on the UR10e's Jacobians and the point robot's, limited and not."""
+    rng = np.random.default_rng(7)
+    kins = (kinematics.Ur10eKinematics(), kinematics.CartesianKinematics())
+    limited = 0
+    for i in range(2000):
+        kin = kins[i % 2]
+        st = kin.evaluate(rng.uniform(-3, 3, kin.n))
+        R_des = pin.exp3(rng.normal(0, 0.3, 3)) @ st.R
+        v_des, p_des = rng.normal(0, 10.0 ** rng.uniform(-3, 1), 3), st.p + rng.normal(0, 0.01, 3)
+        args = (st, kin.qd_max, v_des, p_des, R_des, 0.05, 5.0, 2.0)
+        (qd, scale), pos_err, rot_err = ik_numpy(*args)
+        got = ik.solve_at(*args)
+        assert same_bits(qd, got.qd) and same_bits(pos_err, got.pos_err) and same_bits(rot_err, got.rot_err)
+        assert same_bits(scale, got.scale)
+        limited += scale < 1.0
+    assert 100 < limited < 1900  # both branches
