@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
+import hashlib
 from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -11,20 +12,10 @@ import pinocchio as pin
 from numba import njit, types
 
 from upaa.common.config import ControllerConfig
+from upaa.common.model import blas
 from upaa.common.model.kinematics import KinState
 
 _DEFAULT = ControllerConfig()  # the [controller] ik_* defaults
-
-try:  # np.linalg.solve's LAPACK gufunc without its Python checks: the same bits (docs/performance.md)
-    from numpy.linalg import _umath_linalg
-
-    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        x = _umath_linalg.solve1(a, b, signature="dd->d")
-        # anything but a finite answer takes np.linalg.solve's own path (it raises on a singular matrix);
-        # the sum is finite only if every entry is (one that overflows takes that path too: the same bits)
-        return x if math.isfinite(sum(x.tolist())) else np.linalg.solve(a, b)
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
-    _solve = np.linalg.solve
 
 
 class Kinematics(Protocol):
@@ -72,41 +63,63 @@ def solve_at(
     rot_gain: float,
 ) -> IkResult:
     """solve() from a kinematic state already evaluated at q (the controller evaluates it once a tick)."""
-    # R_des R^T, J J^T and J^T x by ndarray.dot: the same BLAS calls as @, at half its per-call cost
+    # R_des R^T by ndarray.dot: the same BLAS call as @, at half its per-call cost
     rot_err = pin.log3(np.asarray(R_des, dtype=float).dot(st.R.T))
-    J = st.J
-    A = J.dot(J.T)
-    twist, pos_err = _twist(v_des, p_des, st.p, rot_err, pos_gain, rot_gain, A, damping * damping)
-    qd, scale = _limited(J.T.dot(_solve(A, twist)), qd_max)
+    qd, pos_err, scale, info = _qd(
+        np.ascontiguousarray(st.J), v_des, p_des, st.p, rot_err, pos_gain, rot_gain, damping * damping, qd_max
+    )
+    if info != 0:  # LAPACK found an exactly singular factor: np.linalg.solve's error
+        raise np.linalg.LinAlgError("Singular matrix")
     return IkResult(qd, pos_err, rot_err, scale)
 
 
-# The IK's per-element steps, compiled (numba; one explicit signature of exact types, so a call takes
-# numba's fast path, loaded from its cache at import): the same IEEE operations in the same order as the
-# numpy forms they replaced, without their per-call cost.
+# The rest of the IK, compiled (numba; one explicit signature of exact types, so a call takes numba's fast
+# path, loaded from its cache at import): numpy's BLAS and LAPACK calls with numpy's arguments (blas.py),
+# the per-element steps in the same IEEE operations and order as the numpy forms they replaced.
 _VEC = types.float64[::1]
-_MAT = types.float64[:, ::1]
+_SIGNATURE = types.Tuple((_VEC, _VEC, types.float64, types.int64))(
+    types.float64[:, ::1], _VEC, _VEC, _VEC, _VEC, types.float64, types.float64, types.float64, _VEC
+)
 
 
-@njit(types.Tuple((types.float64[::1], types.float64[::1]))(
-    _VEC, _VEC, _VEC, _VEC, types.float64, types.float64, _MAT, types.float64
-), cache=True)  # fmt: skip
-def _twist(v_des, p_des, p, rot_err, pos_gain, rot_gain, A, damping_sq):
-    """[v_des + kp (p_des - p); kr rot_err], and A + lambda^2 I in place (off the diagonal, + 0.0 as
-    numpy's add of the diagonal matrix does: a -0.0 becomes 0.0). Returns the twist and p_des - p."""
-    pos_err = np.empty(3)
-    twist = np.empty(6)
-    for i in range(3):
-        pos_err[i] = p_des[i] - p[i]
-        twist[i] = v_des[i] + pos_gain * pos_err[i]
-        twist[3 + i] = rot_gain * rot_err[i]
-    for i in range(A.shape[0]):
-        for j in range(A.shape[1]):
-            A[i, j] = A[i, j] + (damping_sq if i == j else 0.0)
-    return twist, pos_err
+def _compile(blas_digest: str):
+    @njit(_SIGNATURE, cache=True)
+    def qd(J, v_des, p_des, p, rot_err, pos_gain, rot_gain, damping_sq, qd_max):
+        """J^T (J J^T + lambda^2 I)^-1 [v_des + kp (p_des - p); kr rot_err], limited, for a C-contiguous
+        (6, n) J: returns qd, p_des - p, the scale and LAPACK's info (0: solved)."""
+        _ = blas_digest  # in the closure, so in numba's cache key: a change of blas.py recompiles
+        n = J.shape[1]
+        A = np.zeros((6, 6))
+        # J.dot(J.T), as numpy's dot does it for a C-contiguous J: syrk's upper triangle, mirrored
+        blas.dsyrk(blas.ROW_MAJOR, blas.UPPER, blas.NO_TRANS, 6, n, 1.0, J.ctypes, n, 0.0, A.ctypes, 6)
+        for i in range(6):
+            for j in range(i + 1, 6):
+                A[j, i] = A[i, j]
+        # + lambda^2 I, as numpy adds the diagonal matrix (off the diagonal + 0.0: a -0.0 becomes 0.0)
+        for i in range(6):
+            for j in range(6):
+                A[i, j] = A[i, j] + (damping_sq if i == j else 0.0)
+        pos_err = np.empty(3)
+        x = np.empty(6)  # the twist, then (LAPACK's B) the solution
+        for i in range(3):
+            pos_err[i] = p_des[i] - p[i]
+            x[i] = v_des[i] + pos_gain * pos_err[i]
+            x[3 + i] = rot_gain * rot_err[i]
+        # np.linalg.solve: dgesv on its own copy of A (A is symmetric: its rows are LAPACK's columns)
+        ints = np.array((6, 1, 6, 6, 0))  # n, nrhs, lda, ldb, info
+        ipiv = np.empty(6, dtype=np.int64)
+        blas.dgesv(ints[0:].ctypes, ints[1:].ctypes, A.ctypes, ints[2:].ctypes, ipiv.ctypes, x.ctypes,
+                   ints[3:].ctypes, ints[4:].ctypes)  # fmt: skip
+        # J.T.dot(x): numpy sees J.T as Fortran-ordered (n, 6), so a column-major gemv
+        y = np.zeros(n)
+        blas.dgemv(blas.COL_MAJOR, blas.NO_TRANS, n, 6, 1.0, J.ctypes, n, x.ctypes, 1, 0.0, y.ctypes, 1)
+        out, scale = _limited(y, qd_max)
+        return out, pos_err, scale, ints[4]
+
+    return qd
 
 
-@njit(types.Tuple((types.float64[::1], types.float64))(_VEC, _VEC), cache=True)
+@njit(types.Tuple((_VEC, types.float64))(_VEC, _VEC), cache=True)
 def _limited(qd, qd_max):
     """qd scaled as a whole so that every |qd_i| <= qd_max_i (the direction kept), and the scale; the
     largest ratio found as Python's max() finds it (a NaN is not scaled: the controller zeroes it)."""
@@ -120,6 +133,9 @@ def _limited(qd, qd_max):
     for i in range(len(qd)):
         out[i] = qd[i] * scale if ratio > 1.0 else qd[i]  # qd * 1.0 is qd, bit for bit
     return out, scale
+
+
+_qd = _compile(hashlib.sha256(Path(blas.__file__).read_bytes()).hexdigest())
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:

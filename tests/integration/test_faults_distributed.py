@@ -196,7 +196,7 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
         states = system.collector.state.copy()
         controller = system.status("controller", 1.0)
         system.check_alive()
-    assert not result.summary["vetoed"], result.summary
+    assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
     assert controller is not None and controller.metrics["reanchors"] >= 1  # it re-anchored
     k0, k1 = K2, round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
@@ -223,7 +223,7 @@ def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_th
         states = system.collector.state.copy()
         holds = holds_after(system, -1)
         system.check_alive()
-    assert not result.summary["vetoed"], result.summary
+    assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
     assert holds and {cause for _, cause in holds} == {"telemetry"}, holds
     # the i-th answer of the window comes about i + 3 ms after its state: past 20 ms after ~17 states
     # (about 50 ms, 25 ticks); then 25 ticks to stop

@@ -125,7 +125,7 @@ def test_two_robots_share_a_router_and_status_lists_both(secure_router):
             s.close()
     local = run_inprocess(cfg(*SHORT), record_digests=True)
     for result in results:  # each robot's push, beside the other's, is the push alone in one process
-        assert not result.summary["vetoed"], result.summary
+        assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
         assert first_divergence(local.digests, result.digests) is None
         assert result.summary["box_travel_m"] == pytest.approx(local.summary["box_travel_m"], rel=1e-9)
         assert result.summary["ticks"] == local.summary["ticks"]
@@ -176,6 +176,6 @@ def test_linked_routers_carry_a_push_between_two_machines():
     finally:
         router_a.stop()
     local = run_inprocess(c, record_digests=True)
-    assert not result.summary["vetoed"], result.summary
+    assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
     assert first_divergence(local.digests, result.digests) is None
     assert result.summary["box_travel_m"] == pytest.approx(local.summary["box_travel_m"], rel=1e-9)
