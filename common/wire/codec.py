@@ -69,7 +69,7 @@ class _Spec:
 
 
 def _spec(cls: type, schema: str, kinds: dict[str, Any], version: int = 1) -> _Spec:
-    names = tuple(f.name for f in fields(cls))
+    names = cls._fields if hasattr(cls, "_fields") else tuple(f.name for f in fields(cls))  # a NamedTuple?
     assert names == tuple(kinds), (cls, names)
     scalars = tuple((k, v) for k, v in kinds.items() if not isinstance(v, tuple))
     arrays = tuple((k, *v) for k, v in kinds.items() if isinstance(v, tuple))

@@ -110,11 +110,16 @@ class PPlus:
     p_plus_w: np.ndarray  # (m,) [W]
 
 
-@dataclass(frozen=True, slots=True)
-class Telemetry:
+_NO_BIAS = np.zeros(3)
+_NO_BIAS.flags.writeable = False  # the shared default of Telemetry.ft_bias: read-only
+
+
+class Telemetry(NamedTuple):
     """telemetry(k): the controller's account of tick k, in the admittance state.
 
-    The energies are cumulative, so a lost message loses nothing.
+    The energies are cumulative, so a lost message loses nothing. A NamedTuple rather than a frozen
+    dataclass like the other messages: the controller makes one a tick, and a frozen dataclass's 26
+    field assignments cost three times a NamedTuple's construction (docs/performance.md).
     """
 
     seq: int
@@ -141,7 +146,7 @@ class Telemetry:
     stored_j: float  # cumulative energy offered to the tank (before the T+ cap) [J]
     tau_s: float = 0.0  # task clock after this tick [s]: x_d(tau) is the reference
     ft_stale: bool = False  # the F/T source went silent: the controller froze (the supervisor vetoes)
-    ft_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (m,) the F/T tare subtracted [N]
+    ft_bias: np.ndarray = _NO_BIAS  # (m,) the F/T tare subtracted [N]
     param_tick: int = -1  # the tick of the newest live parameter change this controller took (-1: none)
 
 

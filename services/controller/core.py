@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -139,7 +138,7 @@ class ControllerCore:
         st = self.kin.evaluate(state.actual_q)  # the measured pose and the IK's Jacobian, once a tick
         if not running:
             out = self._hold(state, limits, st, w_meas, ft_stale)
-            return out._replace(telemetry=replace(out.telemetry, ft_stale=ft_stale)) if ft_stale else out
+            return out._replace(telemetry=out.telemetry._replace(ft_stale=ft_stale)) if ft_stale else out
         if not self.started:
             self.started = True
             self.ft.reset_output()

@@ -275,7 +275,7 @@ def test_the_supervisors_checks_in_floats_equal_their_array_forms_bit_for_bit():
     valves = 0
     for i in range(3000):
         xdot, gs, w_bar = rng.normal(0, 0.3, 3), rng.uniform(0, 1, 3), rng.normal(0, 40, 3)
-        tel = replace(tel0, xdot=xdot, gamma_star=gs, w_bar=w_bar, limits_seq=i)
+        tel = tel0._replace(xdot=xdot, gamma_star=gs, w_bar=w_bar, limits_seq=i)
         sup._history[i % HISTORY], sup._history_seq[i % HISTORY] = rng.uniform(0.0, 3.0, 3), i
         sup._floor_breach, sup._consecutive, sup._energy_gap_j, sup._drawn_delta_j = False, True, 0.0, 0.0
         applied = xdot * gs * w_bar

@@ -100,8 +100,9 @@ STRATEGIES = {
 
 
 def same(a, b) -> bool:
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
+    names = a._fields if isinstance(a, Telemetry) else [f.name for f in dataclasses.fields(a)]
+    for name in names:
+        x, y = getattr(a, name), getattr(b, name)
         if isinstance(x, np.ndarray):
             if x.tobytes() != np.asarray(y).tobytes():  # bit for bit, -0.0 included
                 return False

@@ -178,7 +178,7 @@ def test_a_cumulative_energy_that_falls_vetoes_and_refills_nothing(counter):
     tank_j = faulty.sup.tank_energy_j
     assert_clear(control.draw(0.3))  # the control: the same tick with its counters growing
     tel = telemetry(faulty.k, faulty.k - 1, faulty.drawn_j + DT * 0.3, 0.3)
-    lim = faulty.step(replace(tel, **{counter: getattr(tel, counter) - 1.0}))
+    lim = faulty.step(tel._replace(**{counter: getattr(tel, counter) - 1.0}))
     assert_veto(faulty, lim, "energy_mismatch")
     assert lim.tank_energy_j <= tank_j
 
@@ -189,7 +189,7 @@ def braking(run: Run, ticks: int, extra_j: float) -> list[Limits]:
     out, stored_j = [], 0.0
     for _ in range(ticks):
         stored_j += DT * 0.3 + extra_j
-        out.append(run.step(replace(telemetry(run.k, run.k - 1, run.drawn_j, -0.3), stored_j=stored_j)))
+        out.append(run.step(telemetry(run.k, run.k - 1, run.drawn_j, -0.3)._replace(stored_j=stored_j)))
         if out[-1].veto:
             break
     return out
