@@ -1,7 +1,8 @@
 """Helpers for the realtime system tests: a system under way, waiting on it, and when the robot stopped.
 
 Realtime tests run the shipped limits. A stall of the host may bring a HOLD (the robot stops and the
-run re-arms by itself); a latched stale_* veto is a failure, never retried.
+run re-arms by itself); a latched stale_* veto is a failure, never retried (one exception, retried once and
+printed: test_faults_distributed.py's lost-commands run, STALE_RETRIES there).
 """
 
 from __future__ import annotations

@@ -121,7 +121,11 @@ def test_the_mcap_library_reads_channels_schemas_messages_and_the_header(recorde
         by_topic.setdefault(channel.topic, []).append((data, msg))
     states = by_topic[KEYS.state]
     seqs = [d["seq"] for d, _ in states]
-    assert seqs == list(range(len(seqs))) and len(seqs) > 300  # lockstep: every tick from state(0)
+    # lockstep: every tick from state(0), once each; state(0) itself the robot sends again every 0.1 s
+    # until speedj(0) answers it (services/robot/service.py: a peer may still be subscribing)
+    resent = seqs.index(1) - 1 if 1 in seqs else 0
+    assert seqs == [0] * resent + list(range(len(seqs) - resent)) and len(seqs) > 300, f"{resent} re-sends"
+    assert resent < 50, f"state(0) sent {resent + 1} times: the controller took over 5 s to answer"
     for d, _ in states[: len(recorded.states)]:  # exactly what the system's own recorder decoded
         assert d == codec.as_dict(recorded.states[d["seq"]])
     assert [m.sequence for _, m in states] == list(range(len(states)))
