@@ -41,8 +41,9 @@ STALL_S = 0.1  # supervisor.stale_state clears after this: one HOLD, well under 
 CLEARS = {"robot.lost_speedj": f"+{LOST_S}", "supervisor.stale_state": f"+{STALL_S}"}
 K2 = round(2.0 / DT)  # the realtime faults begin at 2 s
 # The lost-commands run retries a latched stale_* veto once, printed: in the whole suite on a VM with
-# the haltpoll idle driver it latched stale_state in 2 of 2 CI runs (alone, and after the compose tests,
-# it passed 6 of 6). Every other realtime test here fails on one (tests/integration/realtime.py).
+# the haltpoll idle driver it latched stale_state in 2 of 2 CI runs; alone, in its module, after the
+# compose tests or after the first 50 it passed 8 of 8. Other realtime tests fail on one
+# (tests/integration/realtime.py).
 STALE_RETRIES = 1
 
 
