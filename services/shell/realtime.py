@@ -22,6 +22,10 @@ _PR_SET_TIMERSLACK = 29  # prctl(2)
 # Where SCHED_FIFO is refused (a container without an rtprio limit, or with no real-time CPU time in its
 # cgroup): the process runs on, under the ordinary scheduler, and says so.
 UNPRIORITISED = "unprioritised (SCHED_FIFO not permitted: no rtprio limit or real-time CPU time here)"
+# Lockstep under SCHED_FIFO runs flat out. Where the kernel keeps nothing back for ordinary tasks, they
+# starve beside it (an import took 41 s instead of 1.3 s beside one on 2 cores: docs/performance.md).
+FLAT_OUT = "lockstep flat out with no real-time throttling here: ordinary processes starve beside it " \
+           "(UPAA_RT_FIFO=realtime runs lockstep unprioritised)"  # fmt: skip
 
 
 class Samples:
@@ -190,6 +194,17 @@ def _threads() -> list[int]:
         return [0]
 
 
+def rt_unthrottled(kernel: str = "/proc/sys/kernel") -> bool:
+    """True where SCHED_FIFO tasks may take every CPU cycle: sched_rt_runtime_us -1 or its whole period
+    (the default keeps 50 ms of each second for ordinary tasks). False where it cannot be read."""
+    try:
+        with open(f"{kernel}/sched_rt_runtime_us") as r, open(f"{kernel}/sched_rt_period_us") as p:
+            runtime_us, period_us = int(r.read()), int(p.read())
+    except (OSError, ValueError):
+        return False
+    return runtime_us < 0 or runtime_us >= period_us
+
+
 def tune_process(service: str = "", realtime: bool = True, *, cpus: str | None = None) -> str:
     """Quietly, where permitted: SCHED_FIFO for every thread of the process (Zenoh's included, so its
     callbacks are not starved by ordinary load), a 1 us timer slack, optional CPU affinity, and a
@@ -211,6 +226,8 @@ def tune_process(service: str = "", realtime: bool = True, *, cpus: str | None =
                 os.sched_setscheduler(tid, os.SCHED_FIFO, param)
                 ok += 1
         done.append(f"SCHED_FIFO {param.sched_priority} on {ok} threads" if ok else UNPRIORITISED)
+        if ok and not realtime and rt_unthrottled():
+            done.append(FLAT_OUT)
     latency = os.environ.get("UPAA_RT_CPU_LATENCY_US", "off")  # opt-in, e.g. "0" (see hold_cpu_latency)
     if latency != "off" and want != "0" and hold_cpu_latency(int(latency)):
         done.append(f"cpu idle latency <= {int(latency)} us")
@@ -225,5 +242,6 @@ def tune_process(service: str = "", realtime: bool = True, *, cpus: str | None =
                 os.sched_setaffinity(tid, chosen)
             done.append(f"cpus {sorted(chosen)}")
     summary = ", ".join(done) or "no real-time settings permitted"
-    (log.warning if UNPRIORITISED in done else log.info)("%s: %s", service or "process", summary)
+    warn = UNPRIORITISED in done or FLAT_OUT in done
+    (log.warning if warn else log.info)("%s: %s", service or "process", summary)
     return summary
