@@ -7,7 +7,15 @@ from collections.abc import Iterator
 import pytest
 
 from tests.integration import procs
+from tests.integration.realtime import STALE_LATCH, STALE_RERUNS
 from upaa.services.shell import zenoh_config
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every integration test is rerun for a latched stale_* veto named in its failure, and only for that."""
+    for item in items:
+        if item.get_closest_marker("integration") and not item.get_closest_marker("flaky"):
+            item.add_marker(pytest.mark.flaky(reruns=STALE_RERUNS, reruns_delay=2, only_rerun=[STALE_LATCH]))
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -1,8 +1,7 @@
 """Helpers for the realtime system tests: a system under way, waiting on it, and when the robot stopped.
 
 Realtime tests run the shipped limits. A stall of the host may bring a HOLD (the robot stops and the
-run re-arms by itself); a latched stale_* veto is a failure, never retried (one exception, retried once and
-printed: test_faults_distributed.py's lost-commands run, STALE_RETRIES there).
+run re-arms by itself) or a latched stale_* veto, which reruns the test (STALE_LATCH below).
 """
 
 from __future__ import annotations
@@ -22,6 +21,15 @@ POINTMASS = ['robot.env="pointmass"']
 LONG = [*POINTMASS, "task.back_and_forth=true", "task.duration_s=120"]
 STOPPED = 1e-3  # [m/s]: "stopped" is a TCP speed below 1 mm/s
 
+# The one failure an integration test is run again for: a latched stale_* veto named in it. That is the
+# supervisor's fail-safe answer to inputs older than its limits, or to the 11th HOLD in a minute, and on
+# a VM whose host takes its vCPUs away for tens of ms (steal time) a realtime run meets it with nothing
+# wrong in the code under test (docs/performance.md, "Stalls of the host"). At most STALE_RERUNS times
+# per test (conftest.py); pytest counts the reruns in its last line and names each one (-rR). Every
+# other failure fails at once, and the limits stay the shipped ones.
+STALE_LATCH = r"\bstale_(state|telemetry|heartbeat|ft)\b"
+STALE_RERUNS = 2
+
 
 def cfg(*sets, controller="upaa"):
     return load_config(overrides=list(sets), controller=controller)
@@ -39,7 +47,7 @@ def wait_until(system, predicate, timeout_s: float, what: str):
             return value
         system.check_alive()
         time.sleep(0.002)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; the supervisor: {story(system)}")
 
 
 def newest(system: System) -> tuple[RobotState, float]:

@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from tests.integration import procs
+from tests.integration.realtime import STALE_RERUNS
 from upaa.common.config import load_config
 from upaa.common.wire import codec
 from upaa.common.wire.messages import Kill, Message, Reset, SpeedJ, Veto
@@ -194,8 +195,8 @@ def test_a_peer_without_credentials_is_isolated(secure_router):
 def settled_secure_system(settle_s: float = 3.0) -> System:
     """A started secure system that is RUNNING and then held settle_s, at the shipped limits.
 
-    A stall of the host may bring a HOLD, which re-arms by itself; any latched veto, a stale_* one
-    included, fails: nothing is retried.
+    A stall of the host may bring a HOLD, which re-arms by itself; any latched veto fails (a stale_* one
+    is the named event the integration tests are rerun for: STALE_LATCH in realtime.py).
     """
     system = System(load_config(overrides=STILL_TASK), "realtime", secure=True).__enter__()
     try:
@@ -343,10 +344,27 @@ def supervisor_state(system: System) -> tuple[str, str]:
     return st.get("lifecycle", ""), st.get("last_error", "")
 
 
+STALL_RESETS: list[str] = []  # the supervisor's errors that running() reset, in this module
+
+
 def running(system: System, timeout_s: float = 20.0) -> None:
     """Wait until the supervisor is RUNNING (after a reset the robot unlocks its protective stop only
-    after 5 s, then ARMED counts down); STOPPED by anything but the tests' own kill fails here."""
+    after 5 s, then ARMED counts down); STOPPED by anything but the tests' own kill fails here.
+
+    The held system runs for the whole module, so a latched stale_* veto (a stall of the host: see
+    STALE_LATCH in realtime.py) is reset by the operator instead of rerunning the test on a system
+    that stays STOPPED: at most STALE_RERUNS times in the module, each printed."""
     lifecycle, err = supervisor_state(system)
+    if lifecycle == "STOPPED" and err.startswith("veto stale_") and len(STALL_RESETS) < STALE_RERUNS:
+        STALL_RESETS.append(err)
+        print(f"\nreset {len(STALL_RESETS)} of {STALE_RERUNS} after a latched {err!r} (the host stalled it)")
+        operator = client(system.endpoint, "operator")
+        try:
+            send(operator, system.keys.reset, Reset(time.monotonic(), "after-a-host-stall"))
+        finally:
+            operator.close()
+        _wait(lambda: supervisor_state(system)[0] != "STOPPED", 8.0, "the operator's reset")
+        lifecycle, err = supervisor_state(system)
     assert lifecycle != "STOPPED" or err.startswith("veto kill "), f"the supervisor is STOPPED ({err!r})"
     _wait(lambda: supervisor_state(system)[0] == "RUNNING", timeout_s, "the supervisor to be RUNNING")
 

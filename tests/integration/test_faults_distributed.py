@@ -40,11 +40,6 @@ LOST_S = 0.17  # robot.lost_speedj clears after this (tests/unit/test_faults.py)
 STALL_S = 0.1  # supervisor.stale_state clears after this: one HOLD, well under hold_max_ms
 CLEARS = {"robot.lost_speedj": f"+{LOST_S}", "supervisor.stale_state": f"+{STALL_S}"}
 K2 = round(2.0 / DT)  # the realtime faults begin at 2 s
-# The lost-commands run retries a latched stale_* veto once, printed: in the whole suite on a VM with
-# the haltpoll idle driver it latched stale_state in 2 of 2 CI runs; alone, in its module, after the
-# compose tests or after the first 50 it passed 8 of 8. Other realtime tests fail on one
-# (tests/integration/realtime.py).
-STALE_RETRIES = 1
 
 
 def cfg(name: str, mode_sets: tuple[str, ...] = ()):
@@ -195,17 +190,12 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     the push completes with no veto (holds allowed) and no catch-up beyond its bound."""
     sets = [*BASE, "task.distance=0.4"]
     c = load_config(overrides=[*sets, f'scenario.faults=["robot.lost_speedj@2+{LOST_S}"]'], controller="upaa")
-    for attempt in range(1 + STALE_RETRIES):
-        with System(c, "realtime") as system:
-            end = system.wait_for_end()
-            result = system.result(end)
-            states = system.collector.state.copy()
-            controller = system.status("controller", 1.0)
-            system.check_alive()
-        reason = result.summary["veto_reason"]
-        if not reason.startswith("stale_") or attempt == STALE_RETRIES:
-            break
-        print(f"\nretry {attempt + 1} of {STALE_RETRIES} after a latched {reason} veto (the host stalled it)")
+    with System(c, "realtime") as system:
+        end = system.wait_for_end()
+        result = system.result(end)
+        states = system.collector.state.copy()
+        controller = system.status("controller", 1.0)
+        system.check_alive()
     assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
     assert controller is not None and controller.metrics["reanchors"] >= 1  # it re-anchored
     k0, k1 = K2, round((2.0 + LOST_S) / DT)  # the robot's ticks of the window

@@ -37,6 +37,12 @@ def fleet_secrets(tmp_path_factory):
     assert done.returncode == 0, done.stderr
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv(security.SECRETS_ENV, str(folder))
+        # A lockstep system under SCHED_FIFO runs flat out on both cores. Where the kernel keeps no
+        # time for ordinary tasks (kernel.sched_rt_runtime_us equal to its period), the next robot's
+        # services, unprioritised while they import, starve beside it: two services' imports took 41 s
+        # instead of 1.3 s, and CI failed on "peers not ready after 60 s". So the fleet's lockstep runs
+        # unprioritised (docs/performance.md, "Stalls of the host"), to the same results.
+        mp.setenv("UPAA_RT_FIFO", "realtime")
         yield folder
 
 

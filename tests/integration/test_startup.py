@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from tests.integration.realtime import POINTMASS, cfg
+from tests.integration.realtime import POINTMASS, cfg, story
 from tests.integration.test_system import running as alive
 from upaa.services.runs.distributed import System
 
@@ -21,7 +21,8 @@ def test_twenty_start_ups_in_a_row_each_reach_running():
         with System(c, "realtime") as system:
             while not any(tel.running for tel, _ in system.collector.telemetry.copy().values()):
                 system.check_alive()
-                assert time.monotonic() - t0 < RUNNING_WITHIN_S, f"start {i + 1} never reached RUNNING"
+                late = time.monotonic() - t0 >= RUNNING_WITHIN_S
+                assert not late, f"start {i + 1} never reached RUNNING ({story(system)})"
                 time.sleep(0.05)
             pids = [c.proc.pid for c in system.children]
         took.append(time.monotonic() - t0)
