@@ -9,15 +9,14 @@ fastmath).
 
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit, types
 from numba.extending import register_jitable
 
+from upaa.common.jit import sources_digest
 from upaa.common.law import adaptation, admittance, floats, ft_filter, tank, valve, wrench
 
 # the rows of running_tick's output, (ROWS, m): what the telemetry reports and the next tick's state
@@ -63,14 +62,6 @@ def _put(o, row, v) -> None:
 # TypeError, never a compile). The controller hands decoded arrays in as copies.
 _F = types.float64
 _SIGNATURE = types.UniTuple(_F, 4)(*[_F[::1]] * 11, _F[:, ::1], _F, _F, _F, types.boolean, _F[:, ::1])
-
-
-def _law_digest() -> str:
-    """The law modules' sources, hashed: numba's cache checks only the file of the function it compiles."""
-    h = hashlib.sha256()
-    for module in (adaptation, admittance, floats, ft_filter, tank, valve, wrench):
-        h.update(Path(module.__file__).read_bytes())
-    return h.hexdigest()
 
 
 def _compile(law_digest: str):
@@ -127,4 +118,4 @@ def _compile(law_digest: str):
     return running_tick
 
 
-running_tick = _compile(_law_digest())
+running_tick = _compile(sources_digest(adaptation, admittance, floats, ft_filter, tank, valve, wrench))

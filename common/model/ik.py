@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
-from pathlib import Path
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -12,6 +10,7 @@ import pinocchio as pin
 from numba import njit, types
 
 from upaa.common.config import ControllerConfig
+from upaa.common.jit import sources_digest
 from upaa.common.model import blas
 from upaa.common.model.kinematics import KinState
 
@@ -135,7 +134,7 @@ def _limited(qd, qd_max):
     return out, scale
 
 
-_qd = _compile(hashlib.sha256(Path(blas.__file__).read_bytes()).hexdigest())
+_qd = _compile(sources_digest(blas))
 
 
 def solver(kin: Kinematics, controller: ControllerConfig) -> Callable[..., np.ndarray]:
