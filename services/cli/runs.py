@@ -42,7 +42,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     progress = ProgressLine(f"sim {cfg.controller.kind}/{cfg.scenario.name}") if not args.quiet else None
     looker = Looker(cfg, args.view, args.frames) if args.view or args.frames else None  # before MuJoCo loads
     try:
-        result = run_inprocess(cfg, progress, on_tick=looker)
+        result = run_inprocess(cfg, progress, on_tick=looker, record_digests=args.digests)
     finally:
         if looker:
             looker.close()
@@ -153,6 +153,11 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--series", metavar="FILE.npz", help="write every logged signal here")
     p.add_argument("--plot", metavar="FILE.png", help="draw the paper's Fig. 3 panels for this run")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--digests",
+        action="store_true",
+        help="hash every tick's telemetry into the summary (telemetry_sha256; 10-20 %% slower)",
+    )
     p.add_argument("--view", action="store_true", help="watch in MuJoCo's passive viewer (needs a display)")
     p.add_argument("--frames", metavar="DIR", help="render PNG frames offscreen every 50 ms of sim time")
     add_config_args(p)

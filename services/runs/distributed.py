@@ -26,7 +26,7 @@ from upaa.common.wire import codec
 from upaa.common.wire.keys import Keys
 from upaa.common.wire.messages import Limits, RobotState, Status, Telemetry, Truth
 from upaa.services.runs.children import Child, ChildError, spawn, wait_for_line
-from upaa.services.runs.inprocess import RunResult, max_ticks
+from upaa.services.runs.inprocess import RunResult, max_ticks, telemetry_sha256
 from upaa.services.runs.series import Series
 from upaa.services.runs.summary import summarize
 from upaa.services.shell import security, zenoh_config
@@ -258,7 +258,7 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     summary = summarize(
         data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s, cfg.scenario
     )
-    summary.update(extra)
+    summary.update(extra, telemetry_sha256=telemetry_sha256(digests))
     return RunResult(summary, data, tuple(digests))
 
 

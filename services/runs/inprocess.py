@@ -121,7 +121,15 @@ def run_inprocess(
     summary["veto_robot_tick"] = first_veto[0]  # in process the supervisor's tick is the robot's
     summary["vetoes"] = veto_log(cores.supervisor.vetoes, cores.supervisor.reset_ticks)
     summary.update(cores.supervisor.holds.totals(cores.supervisor.now_s)._asdict())
+    if digests is not None:
+        summary["telemetry_sha256"] = telemetry_sha256(digests)
     return RunResult(summary, data, tuple(digests or ()))
+
+
+def telemetry_sha256(digests: tuple[str, ...] | list[str]) -> str:
+    """One hash of a whole run: sha256 over every tick's telemetry digest, in tick order. Equal for two
+    runs exactly when every tick's telemetry is, bit for bit (first_divergence finds where not)."""
+    return hashlib.sha256("".join(digests).encode()).hexdigest()
 
 
 def first_divergence(a: tuple[str, ...], b: tuple[str, ...]) -> int | None:

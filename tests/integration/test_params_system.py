@@ -27,6 +27,8 @@ def test_param_at_gives_the_same_run_in_lockstep_as_in_process_bit_for_bit():
     assert first_divergence(local.digests, remote.digests) is None
     plain = run_inprocess(cfg('robot.env="pointmass"', "task.distance=0.2"), record_digests=True)
     assert first_divergence(local.digests, plain.digests) == 300  # the control: the first change, at its tick
+    sha = "telemetry_sha256"  # the run's one hash agrees exactly where the ticks do
+    assert local.summary[sha] == remote.summary[sha] != plain.summary[sha]
     assert remote.series["p_plus"][-1, 1] <= 0.8  # row k holds limits(k - 1)
 
 

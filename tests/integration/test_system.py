@@ -36,7 +36,7 @@ def test_lockstep_run_equals_the_inprocess_run(env):
     local, remote = run_inprocess(c, record_digests=True), run_distributed(c, "lockstep")
     assert first_divergence(local.digests, remote.digests) is None
     assert remote.summary["ticks"] == local.summary["ticks"]
-    for key, value in local.summary.items():
+    for key, value in local.summary.items():  # telemetry_sha256 included: in-process runs record it here
         if isinstance(value, float):
             assert remote.summary[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
         else:
