@@ -24,8 +24,10 @@ _PR_SET_TIMERSLACK = 29  # prctl(2)
 UNPRIORITISED = "unprioritised (SCHED_FIFO not permitted: no rtprio limit or real-time CPU time here)"
 # Lockstep under SCHED_FIFO runs flat out. Where the kernel keeps nothing back for ordinary tasks, they
 # starve beside it (an import took 41 s instead of 1.3 s beside one on 2 cores: docs/performance.md).
-FLAT_OUT = "lockstep flat out with no real-time throttling here: ordinary processes starve beside it " \
-           "(UPAA_RT_FIFO=realtime runs lockstep unprioritised)"  # fmt: skip
+FLAT_OUT = (
+    "lockstep flat out with no real-time throttling here: ordinary processes starve beside it "
+    "(UPAA_RT_FIFO=realtime runs lockstep unprioritised)"
+)
 
 
 class Samples:

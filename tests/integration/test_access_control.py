@@ -358,11 +358,8 @@ def running(system: System, timeout_s: float = 20.0) -> None:
     if lifecycle == "STOPPED" and err.startswith("veto stale_") and len(STALL_RESETS) < STALE_RERUNS:
         STALL_RESETS.append(err)
         print(f"\nreset {len(STALL_RESETS)} of {STALE_RERUNS} after a latched {err!r} (the host stalled it)")
-        operator = client(system.endpoint, "operator")
-        try:
-            send(operator, system.keys.reset, Reset(time.monotonic(), "after-a-host-stall"))
-        finally:
-            operator.close()
+        operator = system.credentials("operator")
+        tools.reset(system.endpoint, system.cfg.robot.id, "after-a-host-stall", auth=operator)
         _wait(lambda: supervisor_state(system)[0] != "STOPPED", 8.0, "the operator's reset")
         lifecycle, err = supervisor_state(system)
     assert lifecycle != "STOPPED" or err.startswith("veto kill "), f"the supervisor is STOPPED ({err!r})"
