@@ -66,9 +66,10 @@ def test_joint_speed_limits_are_enforced_by_uniform_scaling():
     assert np.allclose(r.qd, cmd * scale, atol=1e-3)
 
 
-def push(cfg: Config, seconds: float, stop_s: float = 0.0, speed: float = 0.1):
-    """Drive the TCP along +Y with the IK (no controller), then command zero speed."""
-    plant = MujocoUr10ePlant(cfg)
+def push(cfg: Config, seconds: float, stop_s: float = 0.0, speed: float = 0.1, plant=None, readings=None):
+    """Drive the TCP along +Y with the IK (no controller), then command zero speed (readings: a list
+    to collect every PlantReading in)."""
+    plant = plant or MujocoUr10ePlant(cfg)
     kin = Ur10eKinematics(plant.xml)
     r = plant.reset()
     quat0 = plant.data.qpos[9:13].copy()
@@ -82,6 +83,8 @@ def push(cfg: Config, seconds: float, stop_s: float = 0.0, speed: float = 0.1):
         vd = v if moving else np.zeros(3)
         res = ik.solve(kin, r.q, vd, p_des, R0)
         r = plant.step(res.qd, DT, t)
+        if readings is not None:
+            readings.append(r)
         if moving:
             p_des = p_des + v * DT
         tilt = quat_angle_deg(quat0, plant.data.qpos[9:13])
@@ -178,3 +181,50 @@ def test_a_friction_patch_and_a_mass_step_are_felt_by_the_sensor():
     assert plant.model.body_mass[box] == 4.0
     plant.reset()
     assert plant.model.body_mass[box] == 2.0  # a reset puts the load off again
+
+
+def test_the_first_substep_from_the_last_forward_is_bit_for_bit_mj_step():
+    """Each tick's first sub-step reuses the position and velocity stages of the previous tick's
+    mj_forward (_first_substep). Against plain mj_step sub-steps the readings and MuJoCo's state are
+    the same bits, over contact, a person's push (xfrc_applied) and a mass step. The control: if the
+    mass step did not make the plant forget its forward, the comparison would see it."""
+    from upaa.common.config import MassStep
+
+    cfg = make_cfg(initial_gap_m=0.01, mass_steps=(MassStep(0.3, 1.5),), name="hrc", human_start_s=0.1,
+                   human_ramp_s=0.1, human_hold_s=0.1, human_release_s=0.1, human_peak_n=20.0)  # fmt: skip
+
+    def run(patch=None):
+        plant, readings = MujocoUr10ePlant(cfg), []
+        if patch is not None:
+            patch(plant)
+        push(cfg, seconds=0.5, plant=plant, readings=readings)
+        rows = [np.concatenate(r) for r in readings]
+        d = plant.data
+        return np.array(rows), np.concatenate((d.qpos, d.qvel, d.act, d.qacc_warmstart, d.sensordata))
+
+    def plain(plant):
+        plant._first_substep = lambda: False  # every sub-step through mj_step
+
+    calls = []
+
+    def counted(plant):
+        first = plant._first_substep
+        plant._first_substep = lambda: calls.append(1) or first()
+
+    reused, reused_end = run(counted)
+    assert len(calls) == 249  # every tick but the mass step's (its changed model: mj_step alone)
+    stepped, stepped_end = run(plain)
+    assert np.array_equal(reused, stepped) and np.array_equal(reused_end, stepped_end)
+    assert np.abs(reused[:, -3:] - reused[0, -3:]).max() > 1e-3  # the box was pushed
+
+    def keeps_forward(plant):  # the control: the mass step does not clear the flag
+        set_mass = plant._set_box_mass
+
+        def stale(mass_kg):
+            set_mass(mass_kg)
+            plant._forwarded = True
+
+        plant._set_box_mass = stale
+
+    wrong, _ = run(keeps_forward)
+    assert not np.array_equal(wrong, stepped)

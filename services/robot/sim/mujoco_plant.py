@@ -76,6 +76,7 @@ class MujocoUr10ePlant:
         self._mass_edges = mass_edges(cfg.scenario.mass_steps, cfg.scenario.box_mass)
         self._next_mass = 0
         self._scratch = mujoco.MjData(m) if self._mass_edges else None  # mj_setConst's workspace
+        self._forwarded = False  # the last mj_forward ran at data's qpos, qvel and act, on this model
         self.rng = np.random.default_rng(cfg.scenario.seed)
         global _latest
         _latest = weakref.ref(self)
@@ -107,6 +108,7 @@ class MujocoUr10ePlant:
         d.qpos[9:13] = (1.0, 0.0, 0.0, 0.0)
         d.act[self._act] = self.layout.home_q
         mujoco.mj_forward(m, d)
+        self._forwarded = True
         self.rng = np.random.default_rng(self.cfg.scenario.seed)
         return self._read()
 
@@ -122,19 +124,49 @@ class MujocoUr10ePlant:
             qd = qd / ratio
         self._ctrl_v[:] = qd
         self._ctrl_p[:] = qd
-        n = max(1, math.ceil(dt / self.h - 1e-9))
+        n = self.substeps(dt)
         push = human_force(t + 0.5 * dt, self.cfg.scenario)
         if push or self._xfrc_v.any():
             self._xfrc_v[:] = -push * self._push
-        mujoco.mj_step(m, d, n)
+        if self._forwarded and self._first_substep():
+            n -= 1
+        if n:
+            mujoco.mj_step(m, d, n)
+        self.window_reference()
+        mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
+        self._forwarded = True
+        return self._read()
+
+    def substeps(self, dt: float) -> int:
+        """The physics sub-steps of one tick of dt [s], rounded up."""
+        return max(1, math.ceil(dt / self.h - 1e-9))
+
+    def window_reference(self) -> None:
+        """Anti-windup: keep each servo's integrated position reference within REF_WINDOW of q."""
         q = self._q_v
         if self._act_v is not None:  # in place: np.clip with fancy indexing costs ~5 us
             act = self._act_v
             np.minimum(np.maximum(act, q - REF_WINDOW, out=act), q + REF_WINDOW, out=act)
         else:
+            d = self.data
             d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
-        mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
-        return self._read()
+
+    def _first_substep(self) -> bool:
+        """mj_step's first sub-step without its position and velocity stages, bit for bit the same.
+
+        The last tick's mj_forward computed them at this qpos, qvel and act on this model; since then
+        only ctrl and xfrc_applied changed, which enter at the actuation and acceleration stages that
+        run here. False (nothing done) when mj_checkPos/mj_checkVel reset a diverged state."""
+        m, d = self.model, self.data
+        t = d.time
+        mujoco.mj_checkPos(m, d)
+        mujoco.mj_checkVel(m, d)
+        if d.time != t:  # reset by the checks: the stages are not those of this state
+            return False
+        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 1)  # no sensors: mj_forward follows
+        mujoco.mj_checkAcc(m, d)
+        mujoco.mj_implicit(m, d)  # implicitfast, as mj_step integrates (scene.py)
+        return True
 
     def _set_box_mass(self, mass_kg: float) -> None:
         """The box body's mass and its solid-cube inertia, then MuJoCo's derived constants again."""
@@ -142,6 +174,12 @@ class MujocoUr10ePlant:
         self.model.body_mass[self._box] = mass_kg
         self.model.body_inertia[self._box] = mass_kg * size * size / 6
         mujoco.mj_setConst(self.model, self._scratch)
+        self.forget_forward()  # the position stage depends on the mass
+
+    def forget_forward(self) -> None:
+        """The model or data changed outside a step (a mass step, a viewer): the next step recomputes
+        every stage."""
+        self._forwarded = False
 
     def tool_wrench(self) -> np.ndarray:
         """World-on-tool wrench at the flange, base frame, tool weight removed (noise-free).

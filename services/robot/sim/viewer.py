@@ -127,6 +127,7 @@ class Looker:
             self.viewer = None
             return
         self.viewer.sync()
+        self.plant.forget_forward()  # the viewer may have perturbed the data or toggled model options
         ahead = (k + 1) * self.cfg.robot.dt_s - (time.monotonic() - self.wall0)
         if ahead > 0.0:
             time.sleep(ahead)
