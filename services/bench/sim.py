@@ -3,22 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from typing import Any
 
 from upaa.services.bench.stats import row
 
-PHYSICS_TICKS = 2000  # ticks of the bare physics, measured before and after the run
+PHYSICS_TICKS = 2000  # ticks of the physics at rest, measured before and after the run
 TICK_RATIO_TARGET = 2.5  # the in-process tick at most this many bare physics ticks
 
 
 def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
-    """The median time [us] of one tick of the plant alone, no controller.
+    """The median time [us] of one tick of the plant alone, no controller, holding still.
 
     MuJoCo: the same model and scene, `mj_step` over the tick's sub-steps (four at 0.5 ms), from the
-    start pose with the box at rest on the table. The point mass: its own step, tracking a constant
-    command (it has no physics below that)."""
+    start pose with the box at rest on the table (the tool does not touch it: fewer contacts than a
+    push has). The point mass: its own step, tracking a constant command (it has no physics below)."""
     import numpy as np
 
     from upaa.services.robot.sim import make_plant
@@ -30,8 +29,7 @@ def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
     if cfg.robot.env == "mujoco":
         import mujoco
 
-        m, d = plant.model, plant.data
-        n = max(1, math.ceil(dt / plant.h - 1e-9))  # as MujocoUr10ePlant.step rounds dt
+        m, d, n = plant.model, plant.data, plant.substeps(dt)
         for k in range(ticks):
             t0 = clock()
             mujoco.mj_step(m, d, n)
@@ -46,11 +44,50 @@ def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
     return float(np.median(times)) / 1e3
 
 
+def replayed_physics(cfg) -> tuple[float, float]:
+    """MuJoCo: (the median time [us] of `mj_step` over a tick's sub-steps, replaying the pushing run's
+    own commands tick by tick with no controller, how far the replayed box strays from the run's [m]).
+
+    The run is repeated untimed to record each tick's ctrl and xfrc_applied; the replay sets them on
+    a fresh plant and times only `mj_step`, so it does the physics of the very push (contacts,
+    solver iterations) the in-process tick does. A stray of 0 shows that it did."""
+    import mujoco
+    import numpy as np
+
+    from upaa.services.robot.sim import make_plant
+    from upaa.services.robot.sim.mujoco_plant import latest_plant
+    from upaa.services.runs.inprocess import run_inprocess
+
+    ctrls, pushes = [], []
+
+    def record(_k: int) -> None:
+        d = latest_plant().data
+        ctrls.append(d.ctrl.copy())
+        pushes.append(d.xfrc_applied.copy())
+
+    box_run = run_inprocess(cfg, on_tick=record).series["box"]  # row k: the box at state(k)
+    plant = make_plant(cfg)
+    plant.reset()
+    m, d, n, clock = plant.model, plant.data, plant.substeps(cfg.robot.dt_s), time.perf_counter_ns
+    times = np.empty(len(ctrls), dtype=np.int64)
+    box = np.empty((len(ctrls), 3))
+    for k, (ctrl, push) in enumerate(zip(ctrls, pushes, strict=True)):
+        d.ctrl[:], d.xfrc_applied[:] = ctrl, push
+        t0 = clock()
+        mujoco.mj_step(m, d, n)
+        times[k] = clock() - t0
+        plant.window_reference()  # as the plant's step does after its sub-steps
+        box[k] = d.qpos[6:9]  # the box at state(k + 1)
+    stray_m = float(np.abs(box[:-1] - box_run[1:]).max()) if len(box) > 1 else 0.0
+    return float(np.median(times)) / 1e3, stray_m
+
+
 def measure(cfg) -> dict[str, float]:
     """The run's real-time factor and its median tick beside the median physics tick.
 
     Medians of per-tick times, so that a shared machine's preemptions (which the mean of a run
-    would carry) do not decide the ratio; the real-time factor is the whole run's."""
+    would carry) do not decide the ratio; the real-time factor is the whole run's. The reference is
+    the replayed push on MuJoCo and the plant's own step on the point mass."""
     import numpy as np
 
     from upaa.services.runs.inprocess import run_inprocess
@@ -60,17 +97,21 @@ def measure(cfg) -> dict[str, float]:
     w0 = time.perf_counter()
     res = run_inprocess(cfg, on_tick=lambda _k: stamps.append(time.perf_counter_ns()))
     wall = time.perf_counter() - w0
-    physics = 0.5 * (before + physics_tick_us(cfg))
+    rest = 0.5 * (before + physics_tick_us(cfg))
     tick = float(np.median(np.diff(stamps))) / 1e3
-    return {
+    out = {
         "sim_time_s": res.summary["sim_time_s"],
         "wall_s": wall,
         "rtf": res.summary["sim_time_s"] / wall,
         "ticks": res.summary["ticks"],
         "tick_us": tick,
-        "physics_tick_us": physics,
-        "ratio": tick / physics,
+        "physics_tick_us": rest,
     }
+    if cfg.robot.env == "mujoco":
+        out["physics_rest_tick_us"] = rest
+        out["physics_tick_us"], out["replay_stray_m"] = replayed_physics(cfg)
+    out["ratio"] = tick / out["physics_tick_us"]
+    return out
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -82,7 +123,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         d = details[env] = measure(cfg)
         rows.append(row(f"in-process pushing real-time factor ({env})", d["rtf"], "", None, "x"))
         rows.append(row(f"in-process tick p50 ({env})", d["tick_us"], "", None, "us"))
-        physics = "mj_step x 4 sub-steps" if env == "mujoco" else "the plant's own step"
+        if env == "mujoco":
+            physics = "mj_step x 4 sub-steps, the run's commands replayed"
+            rest = "bare physics tick p50 (mujoco: at rest, no contact with the box)"
+            rows.append(row(rest, d["physics_rest_tick_us"], "diagnostic", None, "us"))
+            stray = d["replay_stray_m"]
+            rows.append(row("replayed box's largest stray from the run's", stray, "0", stray == 0.0, "m"))
+        else:
+            physics = "the plant's own step"
         rows.append(
             row(f"bare physics tick p50 ({env}: {physics})", d["physics_tick_us"], "reference", None, "us")
         )

@@ -84,3 +84,5 @@ def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
         # the tick contains the physics (and more), so it cannot be shorter
         assert d["rtf"] > 0.0 and d["physics_tick_us"] > 0.0 and d["tick_us"] > d["physics_tick_us"]
         assert d["ratio"] == pytest.approx(d["tick_us"] / d["physics_tick_us"])
+    # MuJoCo's reference replays the run's own commands: the same physics, to the bit, as the run had
+    assert details["mujoco"]["replay_stray_m"] == 0.0 and details["mujoco"]["physics_rest_tick_us"] > 0.0
