@@ -53,8 +53,12 @@ class Lifecycle(IntEnum):
     HOLD = 5
 
 
-@dataclass(frozen=True, slots=True)
-class RobotState:
+# The five messages of every tick (state, speedj, limits, p_plus, telemetry) are NamedTuples, the rest
+# frozen dataclasses: both are immutable, and a NamedTuple is made 2-3x faster, which a tick pays
+# several times over (docs/performance.md). Change a field with msg._replace(field=value).
+
+
+class RobotState(NamedTuple):
     """state(k): what the robot publishes each tick, with RTDE's field names.
 
     actual_TCP_force is the wrench the environment exerts on the tool [N, Nm], in the base
@@ -75,8 +79,7 @@ class RobotState:
     runtime_state: int = RUNTIME_PLAYING
 
 
-@dataclass(frozen=True, slots=True)
-class SpeedJ:
+class SpeedJ(NamedTuple):
     """speedj(k): the joint-velocity command answering state(seq)."""
 
     seq: int  # seq of the state this command answers
@@ -85,8 +88,7 @@ class SpeedJ:
     t: float = 0.0  # URScript's optional duration [s]; 0 = until the next command
 
 
-@dataclass(frozen=True, slots=True)
-class Limits:
+class Limits(NamedTuple):
     """limits(k): what the supervisor approved; it doubles as the heartbeat."""
 
     seq: int
@@ -102,8 +104,7 @@ class Limits:
     basis_seq: int = -1  # the robot tick these limits judged: min(newest state seq, newest telemetry seq)
 
 
-@dataclass(frozen=True, slots=True)
-class PPlus:
+class PPlus(NamedTuple):
     """p_plus(k): the estimator's eq. (22) output."""
 
     seq: int
@@ -117,9 +118,7 @@ _NO_BIAS.flags.writeable = False  # the shared default of Telemetry.ft_bias: rea
 class Telemetry(NamedTuple):
     """telemetry(k): the controller's account of tick k, in the admittance state.
 
-    The energies are cumulative, so a lost message loses nothing. A NamedTuple rather than a frozen
-    dataclass like the other messages: the controller makes one a tick, and a frozen dataclass's 26
-    field assignments cost three times a NamedTuple's construction (docs/performance.md).
+    The energies are cumulative, so a lost message loses nothing.
     """
 
     seq: int

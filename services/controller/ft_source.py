@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import can
@@ -217,7 +217,7 @@ class HeldWrench:
         stale = self.source.stale(now_s) or self.wrench is None
         if stale or self.wrench is state.actual_TCP_force:  # the state's own wrench: nothing to replace
             return state, stale
-        return replace(state, actual_TCP_force=self.wrench), stale
+        return state._replace(actual_TCP_force=self.wrench), stale
 
 
 def make_ft_source(ft: FtConfig, channel: str | None = None, **bus_kwargs: Any) -> FtSource:

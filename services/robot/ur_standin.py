@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import collections
-import dataclasses
 import logging
 import signal
 import sys
@@ -76,7 +75,7 @@ class SimulatedUr:
                 self.script.stop("protective stop")  # the program stops with the arm
             self._log_stop(was_running, state, qd_before)
             runtime = RUNTIME_PLAYING if self.script.running else RUNTIME_STOPPED
-            self.state = dataclasses.replace(state, runtime_state=runtime)
+            self.state = state._replace(runtime_state=runtime)
             return self.state
 
     def _log_stop(self, was_running: bool, state: RobotState, qd_before: np.ndarray) -> None:

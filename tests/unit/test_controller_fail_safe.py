@@ -1,7 +1,6 @@
 """The controller's non-finite fallbacks: no non-finite speedj goes out, no non-finite F/T comes in."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -28,7 +27,7 @@ def running_core() -> ControllerCore:
 
 
 def test_a_non_finite_command_becomes_a_stop():
-    limits = replace(initial_limits(CFG), seq=0, lifecycle=Lifecycle.RUNNING)
+    limits = initial_limits(CFG)._replace(seq=0, lifecycle=Lifecycle.RUNNING)
     good = running_core().step(state(-20.0), limits)
     assert np.all(np.isfinite(good.speedj.qd)) and np.any(good.speedj.qd != 0.0)  # the control: it moves
     bad = running_core().step(state(math.nan), limits)

@@ -255,7 +255,7 @@ def test_the_supervisors_checks_in_floats_equal_their_array_forms_bit_for_bit():
                 v[rng.integers(3)] = rng.choice(special)
         st = robot_state(0.0, i, np.zeros(6), np.zeros(6), pose, speed, force)
         if rng.uniform() < 0.05:
-            st = replace(st, safety_mode=3)
+            st = st._replace(safety_mode=3)
         bound_w = sup.p_plus.sum() + cfg.supervisor.power_margin_w  # the measured_power check's
         sup.measured_power_w = float(rng.uniform(0.0, 1.1 * bound_w))
         before = sup.measured_power_w

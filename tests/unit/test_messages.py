@@ -75,7 +75,20 @@ def telemetry(m: int = 6):
 STRATEGIES = {
     RobotState: state(),
     SpeedJ: st.builds(SpeedJ, SEQ, arr(6), POS, POS),
-    Limits: st.builds(Limits, SEQ, arr(6, POS), UNIT, UNIT, FIN, LIFE, st.booleans(), TEXT),
+    Limits: st.builds(
+        Limits,
+        SEQ,
+        arr(6, POS),
+        UNIT,
+        UNIT,
+        FIN,
+        LIFE,
+        st.booleans(),
+        TEXT,
+        TEXT,
+        SEQ,
+        st.integers(-1, 2**63 - 1),
+    ),
     PPlus: st.builds(PPlus, SEQ, arr(3, POS)),
     Telemetry: telemetry(),
     Stop: st.builds(Stop, SEQ, TEXT),
@@ -100,7 +113,7 @@ STRATEGIES = {
 
 
 def same(a, b) -> bool:
-    names = a._fields if isinstance(a, Telemetry) else [f.name for f in dataclasses.fields(a)]
+    names = a._fields if hasattr(a, "_fields") else [f.name for f in dataclasses.fields(a)]  # a NamedTuple?
     for name in names:
         x, y = getattr(a, name), getattr(b, name)
         if isinstance(x, np.ndarray):

@@ -42,7 +42,7 @@ def run(core: RtdeCore, c: SpeedJ | None, ticks: int, enabled: bool = True) -> n
 
 def fresh(core, c: SpeedJ | None) -> SpeedJ | None:
     """c as the answer to the core's newest state (a command for an old state is stale: contract.py)."""
-    return None if c is None else dataclasses.replace(c, seq=core.seq)
+    return None if c is None else c._replace(seq=core.seq)
 
 
 def cruise(core: RtdeCore, *qd: float) -> None:

@@ -6,7 +6,6 @@ if its check is removed (tests/mutations.py removes each one) or if the limit mo
 """
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -412,7 +411,7 @@ def test_reset_is_refused_while_a_state_check_fails_and_accepted_once_clear(fail
     assert_veto(run, run.step(st=failing), reason)
     stopped = state(safety=SAFETY_MODE_PROTECTIVE_STOP)  # the veto's own protective stop
     for _ in range(10):
-        lim = run.step(st=replace(failing, safety_mode=SAFETY_MODE_PROTECTIVE_STOP), reset=True)
+        lim = run.step(st=failing._replace(safety_mode=SAFETY_MODE_PROTECTIVE_STOP), reset=True)
         assert lim.veto and lim.veto_reason == reason and lim.lifecycle == Lifecycle.STOPPED
     lim = run.step(st=stopped, reset=True)
     assert not lim.veto and lim.lifecycle == Lifecycle.ARMED
@@ -482,7 +481,7 @@ def test_reset_after_measured_power_waits_for_the_filter_to_see_the_robot_at_res
         if run.step(st=power_state(10.0)).veto:
             break
     assert run.sup.veto_reason == "measured_power"
-    leaking = replace(power_state(10.0), safety_mode=SAFETY_MODE_PROTECTIVE_STOP)
+    leaking = power_state(10.0)._replace(safety_mode=SAFETY_MODE_PROTECTIVE_STOP)
     for _ in range(int(10 * S.power_filter_s / DT)):  # the fault persists while stopped
         assert run.step(st=leaking, reset=True).veto
     at_rest = state(safety=SAFETY_MODE_PROTECTIVE_STOP)
@@ -538,7 +537,7 @@ def test_a_lost_estimator_holds_p_plus_for_estimator_hold_s_then_decays_to_p_plu
 def test_limits_cite_the_older_of_the_newest_state_and_telemetry_they_judged():
     sup = SupervisorCore(CFG)
     assert sup.step(0, SupervisorInputs(None, None, None)).basis_seq == -1  # nothing judged yet
-    st = lambda seq: replace(state(), seq=seq)  # noqa: E731
+    st = lambda seq: state()._replace(seq=seq)  # noqa: E731
     assert sup.step(1, SupervisorInputs(None, st(7), None)).basis_seq == -1  # no telemetry yet
     assert sup.step(2, SupervisorInputs(telemetry(6, -1, 0.0), st(8), None)).basis_seq == 6
     assert sup.step(3, SupervisorInputs(telemetry(8, -1, 0.0), None, None)).basis_seq == 8
@@ -550,7 +549,7 @@ def test_an_answer_about_an_old_tick_is_as_old_as_that_tick_however_fresh_it_arr
     the state it answers here (docs/architecture.md, "Content age")."""
     states, now = Mailbox(), 100.0
     for k in range(300):  # state(k) arrived here at 100 - (299 - k) * 2 ms
-        states.put(k, Arrival(replace(state(), seq=k), now - (299 - k) * DT, "robot"))
+        states.put(k, Arrival(state()._replace(seq=k), now - (299 - k) * DT, "robot"))
     tel = lambda seq, t=now: Arrival(telemetry(seq, -1, 0.0), t, "controller")  # noqa: E731
     assert content_age(tel(299), states, now, DT) == pytest.approx(0.0)  # the control: about the newest
     assert content_age(tel(289), states, now, DT) == pytest.approx(0.020)  # 10 ticks behind: 20 ms

@@ -1,8 +1,6 @@
 """`upaa tare` in the controller core: refused while the run is under way (RUNNING, a HOLD, its re-arming),
 a new tare while vetoed; a short silence of the F/T source restarts the window, a long one refuses."""
 
-from dataclasses import replace
-
 import numpy as np
 
 from upaa.common.config import load_config
@@ -21,7 +19,7 @@ def state(k: int, force_y: float) -> RobotState:
 
 
 def limits(lifecycle: Lifecycle, veto: bool = False):
-    return replace(initial_limits(CFG), seq=0, lifecycle=lifecycle, veto=veto)
+    return initial_limits(CFG)._replace(seq=0, lifecycle=lifecycle, veto=veto)
 
 
 def pushed(core: ControllerCore, k0: int, ticks: int, life: Lifecycle, force_y: float, veto=False):

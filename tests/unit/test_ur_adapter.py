@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import socket
 import time
 
@@ -164,7 +163,7 @@ def run(adapter: UrAdapter, receive: FakeReceive, n: int, cmd=None, enabled=True
     for k in range(n):
         receive.advance()
         c = cmd if cmd is None or isinstance(cmd, SpeedJ) else cmd(k)
-        c = c if c is None else dataclasses.replace(c, seq=adapter.seq)  # answers the newest state
+        c = c if c is None else c._replace(seq=adapter.seq)  # answers the newest state
         state = adapter.tick(c, enabled, veto)
     return state
 
