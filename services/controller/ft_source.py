@@ -52,7 +52,8 @@ class RtdeFtSource:
 
     def request(self, state: RobotState | None = None) -> None:
         w = None if state is None else np.asarray(state.actual_TCP_force, dtype=float)
-        self._wrench = w if w is not None and w.shape == (6,) and np.isfinite(w).all() else None
+        ok = w is not None and w.shape == (6,) and all(map(math.isfinite, w.tolist()))
+        self._wrench = w if ok else None
 
     def read(self, now_s: float) -> np.ndarray | None:
         w, self._wrench = self._wrench, None

@@ -78,8 +78,9 @@ class SpeedjContract:
         values = qd.tolist()  # checked per joint in floats: numpy's per-call cost exceeds the work
         if not (all(map(math.isfinite, values)) and math.isfinite(a) and math.isfinite(t)):
             return "speedj has non-finite values"
-        if any(abs(v) > limit for v, limit in zip(values, self.qd_limit, strict=True)):
-            return "speedj qd exceeds the joint speed limits"
+        for v, limit in zip(values, self.qd_limit, strict=True):
+            if abs(v) > limit:
+                return "speedj qd exceeds the joint speed limits"
         if not 0.0 < a <= self.accel_max:
             return f"speedj a must be in (0, {self.accel_max}] rad/s^2, got {a}"
         if t < 0.0:

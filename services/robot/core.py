@@ -143,7 +143,7 @@ class RtdeCore:
     def _ramp(self) -> None:
         """Move qd_cmd towards qd_target with the leading axis at accel (others in proportion)."""
         delta = self.qd_target - self.qd_cmd
-        lead = float(np.abs(delta).max()) if self.n else 0.0
+        lead = max(map(abs, delta.tolist()), default=0.0)  # as np.abs(delta).max() for finite qd
         step = self.accel * self.dt
         self.qd_cmd = self.qd_target.copy() if lead <= step else self.qd_cmd + delta * (step / lead)
 

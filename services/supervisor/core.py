@@ -10,7 +10,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import tank
-from upaa.common.law.floats import clip, dot  # numpy's clip and 3-vector dot, bit for bit
+from upaa.common.law.floats import clip  # numpy's clip, bit for bit
 from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
@@ -67,8 +67,8 @@ class SupervisorCore:
         self._floor_breach = False
         self._estimator_silent_s = 0.0
         self._p_plus_hold = self.p_plus.copy()
-        self._history = np.zeros((HISTORY, M_AXES))
-        self._history_seq = np.full(HISTORY, -1)
+        self._history = [[0.0] * M_AXES for _ in range(HISTORY)]  # p_plus(k) of limits(k), per slot
+        self._history_seq = [-1] * HISTORY
         s = cfg.supervisor
         self._power_a = 1.0 - math.exp(-self.dt / s.power_filter_s) if s.power_filter_s > 0 else 1.0
         self.measured_power_w = 0.0  # low-passed -F.v: what the robot puts into the world
@@ -118,7 +118,7 @@ class SupervisorCore:
             holds=len(self.holds.done) + self.holds.active,
             basis_seq=min(self._last_state_seq, self._last_tel_seq),  # how old, in robot ticks
         )
-        self._history[k % HISTORY] = self.p_plus
+        self._history[k % HISTORY] = self.p_plus.tolist()
         self._history_seq[k % HISTORY] = k
         return limits
 
@@ -258,11 +258,19 @@ class SupervisorCore:
         slot = tel.limits_seq % HISTORY
         if self._history_seq[slot] != tel.limits_seq:
             return "unknown_limits_seq"
-        tol, approved = s.valve_tolerance_w, self._history[slot].tolist()  # p_plus(k-1) of those limits
-        if any(a > p + tol + 1e-12 * abs(a) for a, p in zip(terms, approved, strict=True)):
-            return "valve"
-        # the applied power terms are summed in index order, as np.sum(where=...) adds a 3-vector
-        expected_j = self.dt * float(sum(a for a in terms if a > 0.0))
+        tol = s.valve_tolerance_w
+        for a, p in zip(terms, self._history[slot], strict=True):  # p_plus(k-1) of those limits
+            if a > p + tol + 1e-12 * abs(a):
+                return "valve"
+        # the applied (> 0) and the braking (< 0) power terms, each summed in index order from 0, as
+        # np.sum(where=...) adds a 3-vector (a NaN term is in neither)
+        applied_w, braking_w = 0, 0
+        for a in terms:
+            if a > 0.0:
+                applied_w += a
+            elif a < 0.0:
+                braking_w += a
+        expected_j = self.dt * float(applied_w)
         # summed while the telemetry is consecutive, so that a small steady under-report adds up
         self._energy_gap_j = (
             self._energy_gap_j + expected_j - self._drawn_delta_j if self._consecutive else 0.0
@@ -271,7 +279,7 @@ class SupervisorCore:
             return "energy_mismatch"  # its cumulative energy disagrees with its own numbers
         # eq. (20) with phi <= 1: it may offer at most dt (eta d + braking power); an excess, summed
         # while consecutive (an honest tick only lowers it), would refill the tank from nothing
-        offered_max_j = self.dt * (self.cfg.controller.eta * tel.d - float(sum(a for a in terms if a < 0.0)))
+        offered_max_j = self.dt * (self.cfg.controller.eta * tel.d - float(braking_w))
         excess_j = (
             self._offered_excess_j + self._offered_delta_j - offered_max_j if self._consecutive else 0.0
         )
@@ -282,26 +290,27 @@ class SupervisorCore:
 
     def _filter_power(self, st: RobotState) -> None:
         """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
-        force, speed = st.actual_TCP_force.tolist()[:3], st.actual_TCP_speed.tolist()[:3]
-        if all(map(math.isfinite, force + speed)):
-            self.measured_power_w += self._power_a * (-dot(force, speed) - self.measured_power_w)
+        (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
+        if all(map(math.isfinite, (fx, fy, fz, vx, vy, vz))):
+            power_w = 0.0 + fx * vx + fy * vy + fz * vz  # F.v as floats.dot adds it
+            self.measured_power_w += self._power_a * (-power_w - self.measured_power_w)
 
     def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
         """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
-        force, speed = st.actual_TCP_force.tolist()[:3], st.actual_TCP_speed.tolist()[:3]
-        pos = st.actual_TCP_pose.tolist()[:3]
-        if not all(map(math.isfinite, force + speed + pos)):
+        (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
+        x, y, z, *_ = st.actual_TCP_pose.tolist()
+        if not all(map(math.isfinite, (fx, fy, fz, vx, vy, vz, x, y, z))):
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
         if self.measured_power_w > float(self.p_plus.sum()) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
-        if math.sqrt(dot(speed, speed)) > s.tcp_speed_max:
+        if math.sqrt(0.0 + vx * vx + vy * vy + vz * vz) > s.tcp_speed_max:  # |v|, as floats.dot adds
             return "tcp_speed"
-        if math.sqrt(dot(force, force)) > s.contact_force_max_n:
+        if math.sqrt(0.0 + fx * fx + fy * fy + fz * fz) > s.contact_force_max_n:
             return "contact_force"
-        below = any(a < lo for a, lo in zip(pos, s.workspace_min, strict=True))
-        if below or any(a > hi for a, hi in zip(pos, s.workspace_max, strict=True)):
+        (x0, y0, z0), (x1, y1, z1) = s.workspace_min, s.workspace_max
+        if x < x0 or y < y0 or z < z0 or x > x1 or y > y1 or z > z1:
             return "workspace"
         return ""

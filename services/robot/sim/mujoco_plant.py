@@ -60,7 +60,7 @@ class MujocoUr10ePlant:
         self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
         self._box = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "box")
         tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "tool")
-        self._tool_weight = m.body_mass[tool] * m.opt.gravity  # (3,) [N], world frame
+        self._tool_weight_n = (m.body_mass[tool] * m.opt.gravity).tolist()  # [N], world frame
         self._tool_com = m.body_ipos[tool].copy()  # CoM in the tool (= flange) frame [m]
         fs = m.sensor("ft_force").id
         ts = m.sensor("ft_torque").id
@@ -192,15 +192,11 @@ class MujocoUr10ePlant:
         ft[:, 0] = self._f_v
         ft[:, 1] = self._t_v
         base = self._flange_rot @ ft  # one product for the force, the torque and the lever
-        lx, ly, lz = base[:, 2].tolist()
-        wx, wy, wz = self._tool_weight.tolist()
-        out = np.empty(6)
-        np.subtract(-base[:, 0], self._tool_weight, out=out[:3])
-        np.negative(base[:, 1], out=out[3:])
-        out[3] -= ly * wz - lz * wy  # minus lever x weight (np.cross costs ~10 us)
-        out[4] -= lz * wx - lx * wz
-        out[5] -= lx * wy - ly * wx
-        return out
+        (f0, t0, lx), (f1, t1, ly), (f2, t2, lz) = base.tolist()
+        wx, wy, wz = self._tool_weight_n
+        # -F_wrist - m g and -T_wrist - lever x weight, per component in numpy's operations
+        tx, ty, tz = ly * wz - lz * wy, lz * wx - lx * wz, lx * wy - ly * wx  # lever x weight
+        return np.array((-f0 - wx, -f1 - wy, -f2 - wz, -t0 - tx, -t1 - ty, -t2 - tz))
 
     def _read(self) -> PlantReading:
         sc = self.cfg.scenario
