@@ -73,27 +73,25 @@ MUTATIONS = (
         "energy_mismatch (offered)", SUP, " or self._offered_excess_j > s.energy_tolerance_j:", ":", SUP_TESTS
     ),
     Mutation("stale_* latch", SUP, 'return "stale_" + cause', "pass", SUP_TESTS),
-    Mutation("reset refusal", SUP, "if not blocker:", "if True:", SUP_TESTS),
+    Mutation("reset refusal", SUP, "if blocker:", "if False:", SUP_TESTS),
     Mutation("ARMED countdown gate", SUP, "robot_ok and not inp.stale", "True", SUP_TESTS),
     Mutation(
         "p_plus clamp",
         SUP,
-        "np.clip(inp.p_plus.p_plus_w, c.p_min, c.p_max)",
-        "inp.p_plus.p_plus_w",
+        "[clip(v, c.p_min, c.p_max) for v in",
+        "[v for v in",
         SUP_TESTS,
     ),
     Mutation("estimator fallback decay", SUP, "if decay_s > 0.0:", "if False:", SUP_TESTS),
     Mutation(
         "valve, eq. (19)",
         "common/law/valve.py",
-        "return np.where(over, p_plus / np.where(over, p, 1.0), 1.0)",
-        "return np.ones_like(p)",
+        "out[i] = p_plus[i] / p[i] if p[i] > p_plus[i] else 1.0",
+        "out[i] = 1.0",
         PROPS,
     ),
     Mutation("draw cap (T - T-)/dt", "common/law/valve.py", "if draw_j > room_j:", "if False:", PROPS),
-    Mutation(
-        "alpha applied", "common/law/valve.py", "np.where(inject, alpha * gamma, gamma)", "gamma", LOOP_TESTS
-    ),
+    Mutation("alpha applied", "common/law/valve.py", "alpha * gamma[i] if", "gamma[i] if", LOOP_TESTS),
     Mutation(
         "alpha shaping",
         "common/law/tank.py",
@@ -111,14 +109,14 @@ MUTATIONS = (
     Mutation(
         "non-finite speedj fallback",
         "services/controller/core.py",
-        "if not np.isfinite(qd).all():",
+        "if not all(map(math.isfinite, qd.tolist())):",
         "if False:",
         ("tests/unit/test_controller_fail_safe.py",),
     ),
     Mutation(
         "non-finite F/T drop",
         "services/controller/ft_source.py",
-        "and np.isfinite(w).all()",
+        " and all(map(math.isfinite, w.tolist()))",
         "",
         ("tests/unit/test_controller_fail_safe.py",),
     ),
@@ -176,6 +174,12 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[int, int]:
     return count["tests"], count["failures"] + count["errors"]
 
 
+def stale(root: Path = ROOT, mutations: tuple[Mutation, ...] = MUTATIONS) -> list[str]:
+    """The mutations whose patch no longer applies to the tree at root (old not there exactly once):
+    the code moved on, and the mutation must follow it. tests/unit/test_mutations_apply.py checks it."""
+    return [m.name for m in mutations if (root / m.file).read_text().count(m.old) != 1]
+
+
 def mutate(tree: Path, m: Mutation) -> Outcome:
     path = tree / m.file
     source = path.read_text()
@@ -205,6 +209,10 @@ def main(names: list[str]) -> int:
     if unknown:
         print(f"unknown mutations {sorted(unknown)}; known: {[m.name for m in MUTATIONS]}", file=sys.stderr)
         return 2
+    outdated = stale(ROOT, tuple(chosen))
+    if outdated:
+        print(f"patches that no longer apply: {outdated}", file=sys.stderr)
+        return 1
     with tempfile.TemporaryDirectory(prefix="upaa-mutations-") as tmp:
         tree = Path(tmp)
         copy_tree(tree)
