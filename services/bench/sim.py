@@ -16,8 +16,10 @@ def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
     """The median time [us] of one tick of the plant alone, no controller, holding still.
 
     MuJoCo: the same model and scene, `mj_step` over the tick's sub-steps (four at 0.5 ms), from the
-    start pose with the box at rest on the table (the tool does not touch it: fewer contacts than a
-    push has). The point mass: its own step, tracking a constant command (it has no physics below)."""
+    start pose with the box at rest on the table: as many contacts as a push, but the warm-started
+    solver converges in about one iteration instead of two or three, so less work than a push (a
+    diagnostic; the reference is replayed_physics). The point mass: its own step, tracking a constant
+    command (it has no physics below)."""
     import numpy as np
 
     from upaa.services.robot.sim import make_plant

@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import replace
 from typing import Any
 
 from upaa.common import faults
@@ -102,7 +101,7 @@ class ControllerShell:
             newest = self.limits.newest()
             lim = newest.msg if newest else self.first
             if newest is not None and t0 - newest.t > self.stale_s and lim.lifecycle == Lifecycle.RUNNING:
-                lim = replace(lim, lifecycle=Lifecycle.HOLD)
+                lim = lim._replace(lifecycle=Lifecycle.HOLD)
         out = self.core.step(state, lim, ft_stale)
         self.node.ticks += 1
         self.node.lifecycle = lim.lifecycle

@@ -29,7 +29,7 @@ class Series:
         starts = np.cumsum([0] + [width for _, width, _ in columns]).tolist()
         self._vectors = np.zeros((n_max, starts[-1]))
         self._scalars = np.zeros((n_max, len(SCALARS)))
-        self._spans = {name: (a, a + keep) for (name, _, keep), a in zip(columns, starts, strict=False)}
+        self._spans = {name: (a, a + keep) for (name, _, keep), a in zip(columns, starts[:-1], strict=True)}
 
     def record(self, tel: Telemetry, limits: Limits, state: RobotState, box_pos: np.ndarray) -> None:
         """Row for tick tel.seq: the telemetry, the limits it used, and the measured state."""

@@ -161,7 +161,7 @@ class MujocoUr10ePlant:
         t = d.time
         mujoco.mj_checkPos(m, d)
         mujoco.mj_checkVel(m, d)
-        if d.time != t:  # reset by the checks: the stages are not those of this state
+        if d.time != t:  # reset by the checks (to time 0; at time 0 the state is reset()'s, finite)
             return False
         mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 1)  # no sensors: mj_forward follows
         mujoco.mj_checkAcc(m, d)
