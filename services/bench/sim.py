@@ -107,11 +107,12 @@ def measure(cfg) -> dict[str, float]:
         "rtf": res.summary["sim_time_s"] / wall,
         "ticks": res.summary["ticks"],
         "tick_us": tick,
-        "physics_tick_us": rest,
     }
     if cfg.robot.env == "mujoco":
         out["physics_rest_tick_us"] = rest
         out["physics_tick_us"], out["replay_stray_m"] = replayed_physics(cfg)
+    else:
+        out["physics_tick_us"] = rest
     out["ratio"] = tick / out["physics_tick_us"]
     return out
 
@@ -127,7 +128,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         rows.append(row(f"in-process tick p50 ({env})", d["tick_us"], "", None, "us"))
         if env == "mujoco":
             physics = "mj_step x 4 sub-steps, the run's commands replayed"
-            rest = "bare physics tick p50 (mujoco: at rest, no contact with the box)"
+            rest = "bare physics tick p50 (mujoco: from the start pose, the box at rest)"
             rows.append(row(rest, d["physics_rest_tick_us"], "diagnostic", None, "us"))
             stray = d["replay_stray_m"]
             rows.append(row("replayed box's largest stray from the run's", stray, "0", stray == 0.0, "m"))

@@ -10,7 +10,7 @@ import numpy as np
 from upaa.common import faults
 from upaa.common.config import Config
 from upaa.common.law import tank
-from upaa.common.law.floats import clip  # numpy's clip, bit for bit
+from upaa.common.law.floats import clip, dot  # numpy's clip and 3-vector dot, bit for bit
 from upaa.common.params import LiveParams
 from upaa.common.tick import M_AXES, initial_limits
 from upaa.common.wire.messages import SAFETY_MODE_NORMAL, Lifecycle, Limits, PPlus, RobotState, Telemetry
@@ -291,24 +291,25 @@ class SupervisorCore:
     def _filter_power(self, st: RobotState) -> None:
         """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
         (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
-        if all(map(math.isfinite, (fx, fy, fz, vx, vy, vz))):
-            power_w = 0.0 + fx * vx + fy * vy + fz * vz  # F.v as floats.dot adds it
-            self.measured_power_w += self._power_a * (-power_w - self.measured_power_w)
+        force, speed = (fx, fy, fz), (vx, vy, vz)
+        if all(map(math.isfinite, force + speed)):
+            self.measured_power_w += self._power_a * (-dot(force, speed) - self.measured_power_w)
 
     def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
         """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
         (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
         x, y, z, *_ = st.actual_TCP_pose.tolist()
-        if not all(map(math.isfinite, (fx, fy, fz, vx, vy, vz, x, y, z))):
+        force, speed = (fx, fy, fz), (vx, vy, vz)
+        if not all(map(math.isfinite, (*force, *speed, x, y, z))):
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
         if self.measured_power_w > float(self.p_plus.sum()) + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
-        if math.sqrt(0.0 + vx * vx + vy * vy + vz * vz) > s.tcp_speed_max:  # |v|, as floats.dot adds
+        if math.sqrt(dot(speed, speed)) > s.tcp_speed_max:
             return "tcp_speed"
-        if math.sqrt(0.0 + fx * fx + fy * fy + fz * fz) > s.contact_force_max_n:
+        if math.sqrt(dot(force, force)) > s.contact_force_max_n:
             return "contact_force"
         (x0, y0, z0), (x1, y1, z1) = s.workspace_min, s.workspace_max
         if x < x0 or y < y0 or z < z0 or x > x1 or y > y1 or z > z1:
