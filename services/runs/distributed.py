@@ -258,7 +258,8 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     summary = summarize(
         data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s, cfg.scenario
     )
-    summary.update(extra, telemetry_sha256=telemetry_sha256(digests))
+    unrecorded = end + 1 - len(digests)  # realtime may lose a sample on the way to the recorder
+    summary.update(extra, unrecorded_ticks=unrecorded, telemetry_sha256=telemetry_sha256(digests))
     return RunResult(summary, data, tuple(digests))
 
 

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from upaa.common.config import load_config
-from upaa.common.wire.messages import Lifecycle, RobotState
+from upaa.common.wire.messages import SAFETY_MODE_PROTECTIVE_STOP, Lifecycle, RobotState
 from upaa.services.runs.distributed import RunCollector, System
 
 POINTMASS = ['robot.env="pointmass"']
@@ -55,9 +55,12 @@ def newest(system: System) -> tuple[RobotState, float]:
     return system.collector.state[k], system.collector.state_t[k]
 
 
-def first_stopped_after(system: System, t0: float):
+def first_stopped_after(system: System, t0: float, latched: bool = False):
     """An upper bound on the robot's own time of the first state it produced after t0 with a TCP
-    speed below 1 mm/s.
+    speed below 1 mm/s; latched: one that also reports the latched protective stop (safety_mode 3).
+
+    A kill or a veto is judged by its latched stop: a HOLD (the named fail-safe event of a stalled
+    host) may have stopped the arm already, before the veto reached the robot.
 
     The realtime stand-in stamps state.timestamp with its measured time since its start, at each
     tick. Every state arrives after it was made, so its start is at most min(arrival - timestamp),
@@ -69,7 +72,11 @@ def first_stopped_after(system: System, t0: float):
     start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
     for k in sorted(states):
         t = start + states[k].timestamp
-        if t > t0 and speed(states[k]) < STOPPED:
+        if (
+            t > t0
+            and speed(states[k]) < STOPPED
+            and (not latched or states[k].safety_mode == SAFETY_MODE_PROTECTIVE_STOP)
+        ):
             return t
     return None
 

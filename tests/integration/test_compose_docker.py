@@ -207,7 +207,9 @@ def test_compose_pushes_and_upaa_kill_stops_the_robot_in_containers(docker, tmp_
         observed = SimpleNamespace(collector=rec, check_alive=lambda: None)  # what realtime.py reads
         wait_until(observed, lambda: speed(newest(observed)[0]) > 0.03, 30.0, "motion after the push out")
         t0 = tools.kill(c.endpoint, cfg.robot.id, reason="test", auth=operator).message["t_monotonic"]
-        t1 = wait_until(observed, lambda: first_stopped_after(observed, t0), 10.0, "the stop after the kill")
+        t1 = wait_until(
+            observed, lambda: first_stopped_after(observed, t0, latched=True), 10.0, "the stop after the kill"
+        )
         print(f"compose kill: stopped {1e3 * (t1 - t0):.1f} ms after it")
         assert t1 - t0 <= KILL_BUDGET_S, f"stopped {1e3 * (t1 - t0):.1f} ms after the kill"
         wait_until(observed, lambda: rec.veto() is not None, 10.0, "the latched kill")

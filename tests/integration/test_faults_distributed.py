@@ -10,6 +10,7 @@ import pytest
 from tests.integration.realtime import (
     STOPPED,
     first_stopped_after,
+    hold_spans,
     holds_after,
     newest,
     speed,
@@ -139,7 +140,9 @@ def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
         # the summary's veto_robot_tick (the Veto message may come before the collector has the limits)
         judged = wait_until(system, system.collector.veto, 5.0, "the vetoed limits").basis_seq
         assert K2 - 10 <= judged <= K2 + 50, (judged, K2)
-        t1 = wait_until(system, lambda: first_stopped_after(system, veto.t_monotonic), 10.0, "the stop")
+        t1 = wait_until(
+            system, lambda: first_stopped_after(system, veto.t_monotonic, latched=True), 10.0, "the stop"
+        )
         assert t1 - veto.t_monotonic <= 0.100, (
             f"stopped {1e3 * (t1 - veto.t_monotonic):.1f} ms after the veto"
         )
@@ -187,7 +190,11 @@ def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears(
 
 def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_veto():
     """robot.lost_speedj@2+0.17 in realtime: the watchdog stops the arm, the controller re-anchors, and
-    the push completes with no veto (holds allowed) and no catch-up beyond its bound."""
+    the push completes with no veto (holds allowed) and no catch-up beyond its bound.
+
+    The re-anchor is the tracking check's (the controller's reanchors), or a HOLD's that came in the
+    window (a stall of the host, the named fail-safe event): a HOLD re-anchors x_d at the measured pose
+    itself, so the tracking check then finds nothing to do."""
     sets = [*BASE, "task.distance=0.4"]
     c = load_config(overrides=[*sets, f'scenario.faults=["robot.lost_speedj@2+{LOST_S}"]'], controller="upaa")
     with System(c, "realtime") as system:
@@ -195,10 +202,14 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
         result = system.result(end)
         states = system.collector.state.copy()
         controller = system.status("controller", 1.0)
+        spans = hold_spans(system.collector)
         system.check_alive()
     assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
-    assert controller is not None and controller.metrics["reanchors"] >= 1  # it re-anchored
     k0, k1 = K2, round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
+    held = [h for h in spans if h.first_basis <= k1 and h.last_basis >= k0]
+    assert controller is not None and (controller.metrics["reanchors"] >= 1 or held), (controller, spans)
+    if held:
+        print(f"\nre-anchored by {len(held)} HOLD(s) in the window: {held}")
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
     assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED

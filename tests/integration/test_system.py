@@ -35,7 +35,7 @@ def test_lockstep_run_equals_the_inprocess_run(env):
     c = cfg(f'robot.env="{env}"', "task.distance=0.2")
     local, remote = run_inprocess(c, record_digests=True), run_distributed(c, "lockstep")
     assert first_divergence(local.digests, remote.digests) is None
-    assert remote.summary["ticks"] == local.summary["ticks"]
+    assert remote.summary["ticks"] == local.summary["ticks"] and remote.summary["unrecorded_ticks"] == 0
     for key, value in local.summary.items():  # telemetry_sha256 included: in-process runs record it here
         if isinstance(value, float):
             assert remote.summary[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
@@ -71,7 +71,9 @@ def test_kill_stops_the_robot_within_100_ms_and_reset_resumes_only_when_clear():
     try:
         sent = tools.kill(system.endpoint, system.cfg.robot.id, reason="test")
         t0 = sent.message["t_monotonic"]
-        t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the robot to stop")
+        t1 = wait_until(
+            system, lambda: first_stopped_after(system, t0, latched=True), 10.0, "the robot to stop"
+        )
         assert t1 - t0 <= 0.100, f"stopped {1e3 * (t1 - t0):.1f} ms after the kill"
         held, _ = newest(system)
         time.sleep(0.5)

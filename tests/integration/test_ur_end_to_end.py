@@ -179,7 +179,9 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
     wait_until(system, lambda: system.collector.state and speed(newest(system)[0]) > 0.03, 60.0, "motion")
     # upaa kill: the adapter's latched protective stop, speedStop at the fixed deceleration
     t0 = tools.kill(system.endpoint, c.robot.id, reason="test").message["t_monotonic"]
-    t1 = wait_until(system, lambda: first_stopped_after(system, t0), 10.0, "the stop after the kill")
+    t1 = wait_until(
+        system, lambda: first_stopped_after(system, t0, latched=True), 10.0, "the stop after the kill"
+    )
     assert newest(system)[0].safety_mode == 3  # PROTECTIVE_STOP, latched
     tools.reset(system.endpoint, c.robot.id)
     t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
