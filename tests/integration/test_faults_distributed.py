@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from tests.integration.realtime import (
     STOPPED,
+    HoldSpan,
     first_stopped_after,
     hold_spans,
-    holds_after,
     newest,
     speed,
     story,
@@ -20,9 +21,9 @@ from tests.integration.realtime import (
 from upaa.common import faults
 from upaa.common.config import load_config
 from upaa.common.wire import codec
-from upaa.common.wire.messages import Lifecycle, Veto
+from upaa.common.wire.messages import Lifecycle, RobotState, Veto
 from upaa.services.runs.distributed import System
-from upaa.services.runs.inprocess import run_inprocess
+from upaa.services.runs.inprocess import RunResult, run_inprocess
 from upaa.services.shell import client as tools
 
 pytestmark = pytest.mark.integration
@@ -41,6 +42,9 @@ LOST_S = 0.17  # robot.lost_speedj clears after this (tests/unit/test_faults.py)
 STALL_S = 0.1  # supervisor.stale_state clears after this: one HOLD, well under hold_max_ms
 CLEARS = {"robot.lost_speedj": f"+{LOST_S}", "supervisor.stale_state": f"+{STALL_S}"}
 K2 = round(2.0 / DT)  # the realtime faults begin at 2 s
+# A HOLD this many ticks before K2 may still hold the arm, or have it at rest, when the fault begins
+# (25 ticks to stop, resume_ticks to re-arm, then the push builds its speed again): the run is retried
+WINDOW_RETRIES, BEFORE_TICKS = 2, 300
 
 
 def cfg(name: str, mode_sets: tuple[str, ...] = ()):
@@ -188,6 +192,45 @@ def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears(
         system.check_alive()
 
 
+class WindowRun(NamedTuple):
+    """A realtime run with a fault window at K2: what the tests below read of it."""
+
+    end: int
+    result: RunResult
+    states: dict[int, RobotState]
+    spans: list[HoldSpan]
+    reanchors: float | None  # the controller's own count (None: its status did not answer)
+    first_running: int  # the first tick the controller ran, for the failure messages
+
+
+def realtime_window_run(c) -> WindowRun:
+    """The run, again (at most WINDOW_RETRIES times, each one said) when a HOLD began in the
+    BEFORE_TICKS before the window: a stall of the host, the named fail-safe event, then stopped the
+    arm before the fault did, and the window shows that HOLD instead of the fault."""
+    for attempt in range(WINDOW_RETRIES):
+        run = window_run_once(c)
+        early = [h for h in run.spans if K2 - BEFORE_TICKS <= h.first_basis < K2]
+        if not early:
+            return run
+        print(f"\nretry {attempt + 1} of {WINDOW_RETRIES}: a HOLD before the fault window, {early}")
+    return window_run_once(c)
+
+
+def window_run_once(c) -> WindowRun:
+    with System(c, "realtime") as system:
+        end = system.wait_for_end()
+        result = system.result(end)
+        status = system.status("controller", 1.0)
+        telemetry = system.collector.telemetry.copy()
+        run = WindowRun(
+            end, result, system.collector.state.copy(), hold_spans(system.collector),
+            status.metrics["reanchors"] if status is not None else None,
+            min((k for k, (t, _) in telemetry.items() if t.running), default=-1),
+        )  # fmt: skip
+        system.check_alive()
+    return run
+
+
 def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_veto():
     """robot.lost_speedj@2+0.17 in realtime: the watchdog stops the arm, the controller re-anchors, and
     the push completes with no veto (holds allowed) and no catch-up beyond its bound.
@@ -197,23 +240,19 @@ def test_lost_commands_in_realtime_stop_the_arm_and_the_push_goes_on_without_a_v
     itself, so the tracking check then finds nothing to do."""
     sets = [*BASE, "task.distance=0.4"]
     c = load_config(overrides=[*sets, f'scenario.faults=["robot.lost_speedj@2+{LOST_S}"]'], controller="upaa")
-    with System(c, "realtime") as system:
-        end = system.wait_for_end()
-        result = system.result(end)
-        states = system.collector.state.copy()
-        controller = system.status("controller", 1.0)
-        spans = hold_spans(system.collector)
-        system.check_alive()
-    assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
+    run = realtime_window_run(c)
+    states, why = run.states, (run.spans, run.reanchors, run.first_running)
+    assert not run.result.summary["vetoed"], (run.result.summary["veto_reason"], run.result.summary)
     k0, k1 = K2, round((2.0 + LOST_S) / DT)  # the robot's ticks of the window
-    held = [h for h in spans if h.first_basis <= k1 and h.last_basis >= k0]
-    assert controller is not None and (controller.metrics["reanchors"] >= 1 or held), (controller, spans)
+    held = [h for h in run.spans if h.first_basis <= k1 and h.last_basis >= k0]
+    assert (run.reanchors or 0) >= 1 or held, why
     if held:
         print(f"\nre-anchored by {len(held)} HOLD(s) in the window: {held}")
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 25, k1) if k in states]
-    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
-    assert max(speed(states[k]) for k in states if k1 <= k <= end) <= catch_up_bound(sets, c)  # in the run
+    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED, why
+    bound = catch_up_bound(sets, c)
+    assert max(speed(states[k]) for k in states if k1 <= k <= run.end) <= bound  # in the run
 
 
 SLOW_FOR_S = 0.2  # controller.slow clears after this: its answers then lag about 100 ms
@@ -228,20 +267,16 @@ def test_a_slow_controller_in_realtime_holds_on_telemetry_about_old_ticks_and_th
     c = load_config(
         overrides=[*sets, f'scenario.faults=["controller.slow@2+{SLOW_FOR_S}"]'], controller="upaa"
     )
-    with System(c, "realtime") as system:
-        end = system.wait_for_end()
-        result = system.result(end)
-        states = system.collector.state.copy()
-        holds = holds_after(system, -1)
-        system.check_alive()
-    assert not result.summary["vetoed"], (result.summary["veto_reason"], result.summary)
-    assert holds and {cause for _, cause in holds} == {"telemetry"}, holds
+    run = realtime_window_run(c)
+    states, end, holds = run.states, run.end, [(h.tick, h.cause) for h in run.spans]
+    assert not run.result.summary["vetoed"], (run.result.summary["veto_reason"], run.result.summary)
+    assert holds and {cause for _, cause in holds} == {"telemetry"}, (holds, run.first_running)
     # the i-th answer of the window comes about i + 3 ms after its state: past 20 ms after ~17 states
     # (about 50 ms, 25 ticks); then 25 ticks to stop
     k0, k1 = K2, round((2.0 + SLOW_FOR_S) / DT)
     before = [speed(states[k]) for k in range(k0 - 10, k0) if k in states]
     stopped = [speed(states[k]) for k in range(k0 + 75, k1 + 40) if k in states]
-    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED
+    assert before and min(before) > 0.02 and stopped and max(stopped) < STOPPED, (holds, run.first_running)
     # re-armed from rest, bumpless: no catch-up at all (without the content age the watchdog stopped the
     # arm with no hold, the controller re-anchored, and the arm reached 0.2 m/s after; docs/faults.md)
     # (up to the run's end: past it x_d stands still at the end and the arm closes its lead on the box)
