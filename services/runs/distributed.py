@@ -241,7 +241,7 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
     cfg = rec.cfg
     first = initial_limits(cfg)
     series = Series(end + 1)
-    digests = []
+    digests, first_recorded = [], end + 1
     no_truth = np.full(3, np.nan) if not rec.box else None  # a real robot: no box_travel_m (NaN)
     for k in range(end + 1):
         if k not in rec.telemetry or k not in rec.state or (no_truth is None and k not in rec.box):
@@ -253,12 +253,13 @@ def build_result(rec: RunCollector, end: int, extra: dict[str, Any]) -> RunResul
             continue
         lim = first if tel.limits_seq < 0 else rec.limits.get(tel.limits_seq, first)
         series.record(tel, lim, state, box)
+        first_recorded = min(first_recorded, k)
         digests.append(hashlib.sha256(raw).hexdigest()[:16])
     data = series.data()
     summary = summarize(
         data, cfg.task.axis, cfg.controller.kind, cfg.scenario.name, cfg.robot.dt_s, cfg.scenario
     )
-    unrecorded = end + 1 - len(digests)  # realtime may lose a sample on the way to the recorder
+    unrecorded = end + 1 - first_recorded - len(digests)  # realtime may lose a sample in flight
     summary.update(extra, unrecorded_ticks=unrecorded, telemetry_sha256=telemetry_sha256(digests))
     return RunResult(summary, data, tuple(digests))
 

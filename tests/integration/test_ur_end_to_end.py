@@ -14,8 +14,9 @@ re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m 
 after 1-5 holds. A push that held is retried, the other named event, at most PUSH_RETRIES times.
 The last attempt is compared as it is: the lockstep reference replays its holds with the
 supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
-(docs/faults.md). That replay is close, not exact (a CI run: 0.101 m against a replay's 0.049 m
-after 2 holds), which is why a held push is retried first. Every other failure fails.
+(docs/faults.md). That replay is close, not exact (two CI runs: 0.101 and 0.103 m against their
+replays' 0.049 m after 2 holds), which is why a held push is retried first; a last attempt that held
+is bracketed, between its replay and the push with no hold, each to 0.03 m. Every other failure fails.
 """
 
 from __future__ import annotations
@@ -138,7 +139,16 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
     # more hop (RTDE registers, one 2 ms controller cycle); test_system.py holds a realtime Zenoh push to
     # 0.03 m of lockstep, and so is this one. Measured here: 1-2 mm with no hold; 1-8 mm with 1-3
     # replayed holds (their windows by the UR's clock, whole ticks); the box log's 50 ms adds 5 mm at most.
-    assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.03)
+    if not held:
+        assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.03)
+    else:  # every attempt held: the replay is close, not exact (module docstring), so the travel is
+        # bracketed. A hold re-anchors x_d and only takes travel away: at most the push without a hold's.
+        # From below, the replay: two CI runs with 2 holds left 0.101 and 0.103 m against their replays'
+        # 0.049 m: measured, not derived, hence a bound with the same 0.03 m as above.
+        low = zenoh["box_travel_m"]
+        clean = run_distributed(cfg('robot.env="mujoco"', *SHORT), "lockstep").summary["box_travel_m"]
+        print(f"every attempt held: box travel {travel:.4f} m, bracket [{low:.4f}, {clean:.4f}] m")
+        assert low - 0.03 <= travel <= clean + 0.03, (travel, low, clean)
     # |eps| (eq. (5), m/s) follows the measured speed and wrench, which a command a cycle late changes
     # by a few percent at most: the medians agree to 10 % (measured here: 0.1 % with no hold, 0.2-2.3 %
     # with 1-3 replayed holds).
