@@ -15,8 +15,9 @@ after 1-5 holds. A push that held is retried, the other named event, at most PUS
 The last attempt is compared as it is: the lockstep reference replays its holds with the
 supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
 (docs/faults.md). That replay is close, not exact (two CI runs: 0.101 and 0.103 m against their
-replays' 0.049 m after 2 holds), which is why a held push is retried first; a last attempt that held
-is bracketed, between its replay and the push with no hold, each to 0.03 m. Every other failure fails.
+replays' 0.049 m, each with 2 holds replayed), which is why a held push is retried first; a last
+attempt that held is bracketed, between its replay and the push with no hold, each to 0.03 m.
+Every other failure fails.
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
         assert travel == pytest.approx(zenoh["box_travel_m"], abs=0.03)
     else:  # every attempt held: the replay is close, not exact (module docstring), so the travel is
         # bracketed. A hold re-anchors x_d and only takes travel away: at most the push without a hold's.
-        # From below, the replay: two CI runs with 2 holds left 0.101 and 0.103 m against their replays'
+        # From below, the replay: two CI runs with 2 replayed holds gave 0.101 and 0.103 m against their
         # 0.049 m: measured, not derived, hence a bound with the same 0.03 m as above.
         low = zenoh["box_travel_m"]
         clean = run_distributed(cfg('robot.env="mujoco"', *SHORT), "lockstep").summary["box_travel_m"]
