@@ -215,7 +215,8 @@ class ControllerCore:
     def _run(self, state: RobotState, limits: Limits, w_meas: np.ndarray, st: KinState) -> ControllerOutput:
         c, dt = self.cfg.controller, self.dt
         t_s = state.seq * dt  # tick time, the clock of the faults (docs/faults.md)
-        x_d, xdot_d = (np.array(v) for v in reference_at(self.cfg.task, self.origin, self.tau))
+        ref = reference_at(self.cfg.task, self.origin, self.tau)
+        x_d, xdot_d = np.array(ref.x_d), np.array(ref.xdot_d)
         alpha = 1.0 if faults.active(self.fault_alpha, t_s) else limits.alpha
         room_j = limits.tank_energy_j - self.cfg.tank.t_min_j
         o = np.empty((compiled.ROWS, M_AXES))  # the law's vectors, one compiled call (common/law/compiled.py)
@@ -231,13 +232,13 @@ class ControllerCore:
             self.tau += dt  # x_d pauses while the tool lags too far behind
         limits_seq = limits.seq + faults.NEVER_SENT if faults.active(self.fault_stale, t_s) else limits.seq
         C = compiled
+        # positional, in Telemetry's field order: a call with 26 keywords costs ~1.6 us more a tick
+        # (tests/unit/test_running_telemetry.py checks each field against its equation)
         tel = Telemetry(
-            seq=state.seq, limits_seq=limits_seq, running=True,
-            x=self.adm.x, x_d=x_d, xdot=self.adm.xdot, xdot_d=xdot_d, x_err=o[C.X_ERR], eps=o[C.EPS],
-            w_ext=o[C.W_EXT], w_bar=o[C.W_BAR], kd=o[C.KD], kp=self.kp, w_ff=self.w_ff, p=o[C.P],
-            gamma=o[C.GAMMA], gamma_star=o[C.GAMMA_STAR], alpha=limits.alpha, w_c_star=o[C.W_C_STAR], d=d,
-            drawn_j=self.drawn_j, stored_j=self.stored_j, tau_s=self.tau, ft_bias=self.ft.tare,
-            param_tick=self.param_tick,
+            state.seq, limits_seq, True,
+            self.adm.x, x_d, self.adm.xdot, xdot_d, o[C.X_ERR], o[C.EPS], o[C.W_EXT], o[C.W_BAR], o[C.KD],
+            self.kp, self.w_ff, o[C.P], o[C.GAMMA], o[C.GAMMA_STAR], limits.alpha, o[C.W_C_STAR],
+            d, self.drawn_j, self.stored_j, self.tau, False, self.ft.tare, self.param_tick,
         )  # fmt: skip
         self.adm = admittance.AdmittanceState(o[C.X_NEXT], o[C.XDOT_NEXT])  # (2)
         self.kp, self.w_ff = o[C.KP_NEXT], o[C.W_FF_NEXT]  # (6) / (23)

@@ -141,16 +141,5 @@ def robot_state(timestamp: float, seq: int, q, qd, pose, speed, force, robot_mod
     allow motion), the state reports a protective stop; a stop of the robot's own shows as it is."""
     moving = codes.safety_mode in MOVING_SAFETY_MODES
     mode, bits, runtime = PROTECTIVE_STOPPED if latched and moving else codes
-    return RobotState(
-        timestamp=timestamp,
-        seq=seq,
-        actual_q=q,
-        actual_qd=qd,
-        actual_TCP_pose=pose,
-        actual_TCP_speed=speed,
-        actual_TCP_force=force,
-        robot_mode=robot_mode,
-        safety_mode=mode,
-        safety_status_bits=bits,
-        runtime_state=runtime,
-    )
+    # positional, in RobotState's field order (a keyword call costs ~0.5 us more, once a tick)
+    return RobotState(timestamp, seq, q, qd, pose, speed, force, robot_mode, mode, bits, runtime)

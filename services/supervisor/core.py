@@ -105,19 +105,13 @@ class SupervisorCore:
         elif self.vetoed and (inp.reset or self._reset_until_s is not None):
             self._decide_reset(k, blocker, inp.reset)
         self._advance_lifecycle(inp)
+        # positional, in Limits' field order (a keyword call costs ~0.7 us more, once a tick)
         limits = Limits(
-            seq=k,
-            p_plus_w=self.p_plus.copy(),
-            alpha=self.alpha,
-            phi=self.phi,
-            tank_energy_j=self.tank_energy_j,
-            lifecycle=self.lifecycle,
-            veto=self.vetoed,
-            veto_reason=self.veto_reason,
-            hold_reason=self.holds.cause() if self.lifecycle == Lifecycle.HOLD else "",
-            holds=len(self.holds.done) + self.holds.active,
-            basis_seq=min(self._last_state_seq, self._last_tel_seq),  # how old, in robot ticks
-        )
+            k, self.p_plus.copy(), self.alpha, self.phi, self.tank_energy_j, self.lifecycle,
+            self.vetoed, self.veto_reason, self.holds.cause() if self.lifecycle == Lifecycle.HOLD else "",
+            len(self.holds.done) + self.holds.active,
+            min(self._last_state_seq, self._last_tel_seq),  # basis_seq: how old, in robot ticks
+        )  # fmt: skip
         self._history[k % HISTORY] = self.p_plus.tolist()
         self._history_seq[k % HISTORY] = k
         return limits
