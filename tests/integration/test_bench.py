@@ -63,21 +63,16 @@ def test_bench_soak_runs_both_phases_and_reports_every_figure(tmp_path):
             "steal time (every core busy)"} <= measures  # fmt: skip
 
 
-def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
-    argv = [
-        sys.executable,
-        "-m",
-        "upaa",
-        "bench",
-        "sim",
-        "--set",
-        "task.distance=0.01",
-        "--out",
-        str(tmp_path),
-    ]
+def bench_json(out, name: str, setting: str) -> dict:
+    """`upaa bench NAME --set SETTING --out OUT`, run to its end; the JSON it wrote."""
+    argv = [sys.executable, "-m", "upaa", "bench", name, "--set", setting, "--out", str(out)]
     done = subprocess.run(argv, cwd=procs.REPO, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    details = json.loads((tmp_path / "sim.json").read_text())["details"]
+    return json.loads((out / f"{name}.json").read_text())
+
+
+def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
+    details = bench_json(tmp_path, "sim", "task.distance=0.01")["details"]
     for env in ("mujoco", "pointmass"):
         d = details[env]
         assert {"rtf", "tick_us", "physics_tick_us", "ratio"} <= set(d)
@@ -86,3 +81,20 @@ def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
         assert d["ratio"] == pytest.approx(d["tick_us"] / d["physics_tick_us"])
     # MuJoCo's reference replays the run's own commands: the same physics, to the bit, as the run had
     assert details["mujoco"]["replay_stray_m"] == 0.0 and details["mujoco"]["physics_rest_tick_us"] > 0.0
+
+
+def test_bench_lockstep_reports_the_real_time_factor_and_each_process_cpu(tmp_path):
+    result = bench_json(tmp_path, "lockstep", "task.distance=0.1")
+    for env in ("mujoco", "pointmass"):
+        d = result["details"][env]
+        # a 0.1 m push at the default task speed: about 550 ticks, each one counted by the recorder
+        assert d["ticks"] > 400 and d["wall_s"] > 0.0
+        assert d["rtf"] == pytest.approx(d["ticks"] * 0.002 / d["wall_s"])
+        cpu = d["cpu_percent"]
+        assert set(cpu) == {"router", "robot", "controller", "estimator", "supervisor", "recorder"}
+        assert all(math.isfinite(v) and v >= 0.0 for v in cpu.values())
+        # every service handled each tick's messages: each used CPU (a dead one would read 0)
+        assert min(cpu[s] for s in ("robot", "controller", "estimator", "supervisor")) > 0.0
+        assert d["cores"] >= 1
+    measures = {r["measure"] for r in result["rows"]}
+    assert {"lockstep CPU, all processes (mujoco)", "lockstep real-time factor (pointmass)"} <= measures
