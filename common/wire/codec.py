@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any, TypeVar
 
@@ -64,16 +65,142 @@ class _Spec:
     schema: str
     version: int
     fields: tuple[tuple[str, Any], ...]
-    scalars: tuple[tuple[str, str], ...]
+    scalars: tuple[tuple[str, Callable[[str, Any], Any]], ...]  # (name, its kind's check) per scalar
     arrays: tuple[tuple[str, Any, str], ...]
+    names: tuple[str, ...]
+    named_tuple: bool  # built from its values in field order (a keyword call costs more)
+    encoders: tuple[tuple[str, Callable[[Any], Any]], ...]
 
 
 def _spec(cls: type, schema: str, kinds: dict[str, Any], version: int = 1) -> _Spec:
-    names = cls._fields if hasattr(cls, "_fields") else tuple(f.name for f in fields(cls))  # a NamedTuple?
+    named_tuple = hasattr(cls, "_fields")
+    names = cls._fields if named_tuple else tuple(f.name for f in fields(cls))
     assert names == tuple(kinds), (cls, names)
-    scalars = tuple((k, v) for k, v in kinds.items() if not isinstance(v, tuple))
+    scalars = tuple((k, _CHECKS[v]) for k, v in kinds.items() if not isinstance(v, tuple))
     arrays = tuple((k, *v) for k, v in kinds.items() if isinstance(v, tuple))
-    return _Spec(cls, schema, version, tuple(kinds.items()), scalars, arrays)
+    encoders = tuple((k, _ENCODERS["array" if isinstance(v, tuple) else v]) for k, v in kinds.items())
+    return _Spec(cls, schema, version, tuple(kinds.items()), scalars, arrays, names, named_tuple, encoders)
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise one message; arrays become raw <f8 bytes."""
+    spec = _SPECS[type(msg)]
+    out: dict[str, Any] = {"s": spec.schema, "v": spec.version}
+    values = msg if spec.named_tuple else (getattr(msg, name) for name in spec.names)
+    for (name, enc), value in zip(spec.encoders, values, strict=True):
+        out[name] = enc(value)
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _enc_array(value: Any) -> bytes:
+    arr = np.asarray(value, dtype=_F8)
+    if arr.ndim != 1:
+        raise ValueError(f"array must be 1-D, got shape {arr.shape}")
+    return arr.tobytes()
+
+
+def _enc_fmap(value: Any) -> dict[str, float]:
+    return {str(k): float(v) for k, v in value.items()}
+
+
+def _unpack(payload: Any) -> dict[str, Any]:
+    if len(payload) > MAX_PAYLOAD:
+        raise DecodeError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    if hasattr(payload, "to_bytes"):  # zenoh.ZBytes
+        payload = payload.to_bytes()
+    try:
+        obj = msgpack.unpackb(payload, **_UNPACK)
+    except Exception as exc:  # msgpack raises many types on garbage
+        raise DecodeError(f"not msgpack: {type(exc).__name__}") from None
+    if type(obj) is not dict:
+        raise DecodeError("not a map")
+    return obj
+
+
+def _float(name: str, v: Any) -> float:
+    t = type(v)
+    if t is int:
+        v = float(v)
+    elif t is not float:
+        raise DecodeError(f"{name}: expected float, got {t.__name__}")
+    if not math.isfinite(v):
+        raise DecodeError(f"{name}: not finite")
+    return v
+
+
+def _float01(name: str, v: Any) -> float:
+    v = _float(name, v)
+    if not 0.0 <= v <= 1.0:
+        raise DecodeError(f"{name}: {v} out of range")
+    return v
+
+
+def _float_pos(name: str, v: Any) -> float:
+    v = _float(name, v)
+    if v < 0.0:
+        raise DecodeError(f"{name}: {v} out of range")
+    return v
+
+
+def _bool(name: str, v: Any) -> bool:
+    if type(v) is not bool:
+        raise DecodeError(f"{name}: expected bool, got {type(v).__name__}")
+    return v
+
+
+def _str(name: str, v: Any) -> str:
+    if type(v) is not str:
+        raise DecodeError(f"{name}: expected str, got {type(v).__name__}")
+    if len(v) > MAX_STR:
+        raise DecodeError(f"{name}: string longer than {MAX_STR}")
+    return v
+
+
+def _int_in(lo: int, hi: int) -> Callable[[str, Any], int]:
+    """The check of an int kind: an int with lo <= v < hi."""
+
+    def check(name: str, v: Any) -> int:
+        if type(v) is not int:
+            raise DecodeError(f"{name}: expected int, got {type(v).__name__}")
+        if not lo <= v < hi:
+            raise DecodeError(f"{name}: {v} out of range")
+        return v
+
+    return check
+
+
+def _life(name: str, v: Any) -> Lifecycle:
+    if type(v) is not int:
+        raise DecodeError(f"{name}: expected int, got {type(v).__name__}")
+    if v not in _LIFECYCLE:
+        raise DecodeError(f"{name}: {v} out of range")
+    return Lifecycle(v)
+
+
+def _fmap(name: str, v: Any) -> dict[str, float]:
+    """A small map of names to finite floats (at most 32 entries)."""
+    if type(v) is not dict or len(v) > 32:
+        raise DecodeError(f"{name}: expected a map of at most 32 numbers")
+    out = {}
+    for key, value in v.items():
+        if type(key) is not str or len(key) > 64 or type(value) not in (int, float):
+            raise DecodeError(f"{name}: entries must be short names with numbers")
+        if not math.isfinite(value):
+            raise DecodeError(f"{name}[{key}]: not finite")
+        out[key] = float(value)
+    return out
+
+
+# each scalar kind's check (a decoded value in, the field's value out, or DecodeError) and encoder
+_CHECKS: dict[str, Callable[[str, Any], Any]] = {
+    "f": _float, "f01": _float01, "fpos": _float_pos, "bool": _bool, "str": _str, "fmap": _fmap,
+    "seq": _int_in(0, 2**63), "lseq": _int_in(-1, 2**63), "u32": _int_in(0, 2**32),
+    "i32": _int_in(-(2**31), 2**31), "life": _life,
+}  # fmt: skip
+_ENCODERS: dict[str, Callable[[Any], Any]] = {
+    "array": _enc_array, "f": float, "f01": float, "fpos": float, "bool": bool, "str": str, "fmap": _enc_fmap,
+    **dict.fromkeys(("seq", "lseq", "u32", "i32", "life"), int),
+}  # fmt: skip
 
 
 _M, _M01, _MPOS = ("m", ""), ("m", "01"), ("m", "pos")
@@ -171,102 +298,6 @@ _BY_SCHEMA = {s.schema: s for s in _SPECS.values()}
 SCHEMAS: dict[str, type] = {s.schema: s.cls for s in _SPECS.values()}
 
 
-def _enc_value(kind: Any, value: Any) -> Any:
-    if isinstance(kind, tuple):
-        arr = np.asarray(value, dtype=_F8)
-        if arr.ndim != 1:
-            raise ValueError(f"array must be 1-D, got shape {arr.shape}")
-        return arr.tobytes()
-    if kind in ("f", "f01", "fpos"):
-        return float(value)
-    if kind == "bool":
-        return bool(value)
-    if kind == "str":
-        return str(value)
-    if kind == "fmap":
-        return {str(k): float(v) for k, v in value.items()}
-    return int(value)
-
-
-def encode(msg: Message) -> bytes:
-    """Serialise one message; arrays become raw <f8 bytes."""
-    spec = _SPECS[type(msg)]
-    out: dict[str, Any] = {"s": spec.schema, "v": spec.version}
-    for name, kind in spec.fields:
-        out[name] = _enc_value(kind, getattr(msg, name))
-    return msgpack.packb(out, use_bin_type=True)
-
-
-def _unpack(payload: Any) -> dict[str, Any]:
-    if len(payload) > MAX_PAYLOAD:
-        raise DecodeError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
-    if hasattr(payload, "to_bytes"):  # zenoh.ZBytes
-        payload = payload.to_bytes()
-    try:
-        obj = msgpack.unpackb(payload, **_UNPACK)
-    except Exception as exc:  # msgpack raises many types on garbage
-        raise DecodeError(f"not msgpack: {type(exc).__name__}") from None
-    if type(obj) is not dict:
-        raise DecodeError("not a map")
-    return obj
-
-
-def _scalar(name: str, kind: str, v: Any) -> Any:
-    t = type(v)
-    if kind in ("f", "f01", "fpos"):
-        if t is int:
-            v = float(v)
-        elif t is not float:
-            raise DecodeError(f"{name}: expected float, got {t.__name__}")
-        if not math.isfinite(v):
-            raise DecodeError(f"{name}: not finite")
-        if (kind == "f01" and not 0.0 <= v <= 1.0) or (kind == "fpos" and v < 0.0):
-            raise DecodeError(f"{name}: {v} out of range")
-        return v
-    if kind == "bool":
-        if t is not bool:
-            raise DecodeError(f"{name}: expected bool, got {t.__name__}")
-        return v
-    if kind == "str":
-        if t is not str:
-            raise DecodeError(f"{name}: expected str, got {t.__name__}")
-        if len(v) > MAX_STR:
-            raise DecodeError(f"{name}: string longer than {MAX_STR}")
-        return v
-    if kind == "fmap":
-        return _fmap(name, v)
-    if t is not int:
-        raise DecodeError(f"{name}: expected int, got {t.__name__}")
-    if kind == "seq":
-        ok = 0 <= v < 2**63
-    elif kind == "lseq":
-        ok = -1 <= v < 2**63
-    elif kind == "u32":
-        ok = 0 <= v < 2**32
-    elif kind == "i32":
-        ok = -(2**31) <= v < 2**31
-    else:  # life
-        ok = v in _LIFECYCLE
-        v = Lifecycle(v) if ok else v
-    if not ok:
-        raise DecodeError(f"{name}: {v} out of range")
-    return v
-
-
-def _fmap(name: str, v: Any) -> dict[str, float]:
-    """A small map of names to finite floats (at most 32 entries)."""
-    if type(v) is not dict or len(v) > 32:
-        raise DecodeError(f"{name}: expected a map of at most 32 numbers")
-    out = {}
-    for key, value in v.items():
-        if type(key) is not str or len(key) > 64 or type(value) not in (int, float):
-            raise DecodeError(f"{name}: entries must be short names with numbers")
-        if not math.isfinite(value):
-            raise DecodeError(f"{name}[{key}]: not finite")
-        out[key] = float(value)
-    return out
-
-
 def _build(spec: _Spec, obj: dict[str, Any], dims: dict[str, int | None]) -> Any:
     if obj.get("s") != spec.schema:
         raise DecodeError(f"schema {obj.get('s')!r}, expected {spec.schema!r}")
@@ -277,12 +308,12 @@ def _build(spec: _Spec, obj: dict[str, Any], dims: dict[str, int | None]) -> Any
         if extra:
             raise DecodeError(f"{spec.schema}: unexpected field {extra[0]!r}")
     try:
-        values = {name: _scalar(name, kind, obj[name]) for name, kind in spec.scalars}
+        values = {name: check(name, obj[name]) for name, check in spec.scalars}
         raws = [obj[name] for name, _, _ in spec.arrays]
     except KeyError as exc:
         raise DecodeError(f"{spec.schema}: missing field {exc.args[0]!r}") from None
     if not raws:
-        return spec.cls(**values)
+        return _make(spec, values)
     lengths = []
     for (name, dim, _), raw in zip(spec.arrays, raws, strict=True):
         if type(raw) is not bytes:
@@ -307,9 +338,17 @@ def _build(spec: _Spec, obj: dict[str, Any], dims: dict[str, int | None]) -> Any
             continue
         if not finite and not np.isfinite(arr).all():
             raise DecodeError(f"{name}: not finite")
-        if rng and not ((arr >= 0.0) & (arr <= 1.0) if rng == "01" else arr >= 0.0).all():
-            raise DecodeError(f"{name}: value out of range")
+        if rng:  # finite here: the bounds in floats (numpy's per-call cost exceeds a short array's work)
+            floats = arr.tolist()
+            if min(floats) < 0.0 or (rng == "01" and max(floats) > 1.0):
+                raise DecodeError(f"{name}: value out of range")
         values[name] = arr
+    return _make(spec, values)
+
+
+def _make(spec: _Spec, values: dict[str, Any]) -> Any:
+    if spec.named_tuple:
+        return spec.cls._make(map(values.__getitem__, spec.names))
     return spec.cls(**values)
 
 

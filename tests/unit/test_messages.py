@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import logging
 import math
 
@@ -403,3 +404,23 @@ def test_try_decode_counts_and_returns_none():
 def test_encode_rejects_matrix():
     with pytest.raises(ValueError):
         M.encode(PPlus(1, np.zeros((2, 3))))
+
+
+# sha256 over encode(sample(cls)) of every kind, in schema order, as the encoder of 8c00103 wrote them
+WIRE_SHA256 = "78cf7a58fc2dcf935e77f0742ba39785ea068b33879e45b8f5c2276b965017f6"
+
+
+def wire_sha256(samples) -> str:
+    h = hashlib.sha256()
+    for msg in sorted(samples, key=M.schema_of):
+        h.update(M.encode(msg))
+    return h.hexdigest()
+
+
+def test_the_wire_bytes_of_every_kind_are_unchanged():
+    """Other tools and recordings read these bytes: a change must come with a schema version, not as a
+    side effect of making the encoder faster. The control: one field's value changed is seen."""
+    samples = [sample(cls) for cls in M._SPECS]
+    assert wire_sha256(samples) == WIRE_SHA256
+    changed = [s._replace(seq=4) if isinstance(s, Limits) else s for s in samples]
+    assert wire_sha256(changed) != WIRE_SHA256
