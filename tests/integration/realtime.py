@@ -120,6 +120,11 @@ def hold_spans(collector: RunCollector) -> list[HoldSpan]:
     return spans
 
 
+def first_running(collector: RunCollector) -> int:
+    """The first tick the controller ran (its telemetry said running), -1 if none: for failure messages."""
+    return min((k for k, (t, _raw) in collector.telemetry.copy().items() if t.running), default=-1)
+
+
 def lost_progress_m(collector: RunCollector, end: int) -> float:
     """How far x_d's restarts moved the one-way push back along its axis up to tick end [m].
 

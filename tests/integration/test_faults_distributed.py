@@ -11,6 +11,7 @@ import pytest
 from tests.integration.realtime import (
     STOPPED,
     HoldSpan,
+    first_running,
     first_stopped_after,
     hold_spans,
     newest,
@@ -130,33 +131,56 @@ class Vetoes:
     "name", ["controller.underreport_energy", "robot.protective_stop", "robot.overspeed"]
 )
 def test_faults_in_realtime_veto_and_the_tcp_stops_within_100_ms(name):
+    """The veto judges a robot tick in the window after the fault began, and the TCP stops within 100
+    ms of it. The run is retried (at most WINDOW_RETRIES times, each one said) when the veto came late
+    and a HOLD overlapped the BEFORE_TICKS before the window up to the tick it judged: a stall of the
+    host, the named fail-safe event, stopped the arm, so the fault met an arm at rest or re-arming."""
     fault = faults.BY_NAME[name]
     c = load_config(
         overrides=[*BASE, "task.distance=1.0", f'scenario.faults=["{name}@2"]'], controller="upaa"
     )
+    for attempt in range(WINDOW_RETRIES):
+        if not (held := veto_attempt(c, fault.veto, last=False)):
+            return
+        print(f"\nretry {attempt + 1} of {WINDOW_RETRIES}: the veto came late, after HOLD(s) {held}")
+    veto_attempt(c, fault.veto, last=True)
+
+
+def veto_attempt(c, reason: str, last: bool) -> list[HoldSpan]:
+    """One run, checked; or (not the last attempt) the HOLDs that explain a late veto, unchecked."""
     with System(c, "realtime") as system:
         vetoes = Vetoes(system)
         wait_until(system, lambda: vetoes.seen, 30.0, "the veto")
         veto = vetoes.seen[0]
-        assert veto.reason == fault.veto, story(system)
+        assert veto.reason == reason, story(system)
         # the robot tick the veto judged: after the fault began (less a watchdog period, the most a
         # moving robot's limits may lag its own tick), within the lockstep bound of 50 ticks after it
-        # the summary's veto_robot_tick (the Veto message may come before the collector has the limits)
+        # (the summary's veto_robot_tick: the Veto message may come before the collector has the limits)
         judged = wait_until(system, system.collector.veto, 5.0, "the vetoed limits").basis_seq
-        assert K2 - 10 <= judged <= K2 + 50, (judged, K2)
-        t1 = wait_until(
-            system, lambda: first_stopped_after(system, veto.t_monotonic, latched=True), 10.0, "the stop"
-        )
-        assert t1 - veto.t_monotonic <= 0.100, (
-            f"stopped {1e3 * (t1 - veto.t_monotonic):.1f} ms after the veto"
-        )
-        # the robot's start, to within the fastest delivery (as first_stopped_after has it): at most 10 ms
-        states, arrivals = system.collector.state.copy(), dict(system.collector.state_t)
-        start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
-        assert start + 2.0 - 0.010 <= veto.t_monotonic, "the veto came before the fault"
-        time.sleep(0.3)
-        system.check_alive()
+        spans = hold_spans(system.collector)
+        held = [h for h in spans if h.last_basis >= K2 - BEFORE_TICKS and h.first_basis <= judged]
+        in_window = K2 - 10 <= judged <= K2 + 50
+        if not in_window and held and not last:
+            vetoes.sub.undeclare()
+            return held
+        assert in_window, (judged, K2, spans, first_running(system.collector), story(system))
+        check_the_stop(system, veto)
         vetoes.sub.undeclare()
+    return []
+
+
+def check_the_stop(system: System, veto: Veto) -> None:
+    """The TCP stopped within 100 ms of the veto, which came after the fault; no service crashed."""
+    t1 = wait_until(
+        system, lambda: first_stopped_after(system, veto.t_monotonic, latched=True), 10.0, "the stop"
+    )
+    assert t1 - veto.t_monotonic <= 0.100, f"stopped {1e3 * (t1 - veto.t_monotonic):.1f} ms after the veto"
+    # the robot's start, to within the fastest delivery (as first_stopped_after has it): at most 10 ms
+    states, arrivals = system.collector.state.copy(), dict(system.collector.state_t)
+    start = min(arrivals[k] - states[k].timestamp for k in arrivals if k in states)
+    assert start + 2.0 - 0.010 <= veto.t_monotonic, "the veto came before the fault"
+    time.sleep(0.3)
+    system.check_alive()
 
 
 def test_a_reset_is_refused_while_the_fault_persists_and_granted_once_it_clears():
@@ -221,11 +245,10 @@ def window_run_once(c) -> WindowRun:
         end = system.wait_for_end()
         result = system.result(end)
         status = system.status("controller", 1.0)
-        telemetry = system.collector.telemetry.copy()
         run = WindowRun(
             end, result, system.collector.state.copy(), hold_spans(system.collector),
             status.metrics["reanchors"] if status is not None else None,
-            min((k for k, (t, _) in telemetry.items() if t.running), default=-1),
+            first_running(system.collector),
         )  # fmt: skip
         system.check_alive()
     return run
