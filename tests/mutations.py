@@ -78,8 +78,8 @@ MUTATIONS = (
     Mutation(
         "p_plus clamp",
         SUP,
-        "[clip(v, c.p_min, c.p_max) for v in",
-        "[v for v in",
+        "[clip(v, c.p_min, c.p_max) for v in estimate]",
+        "[v for v in estimate]",
         SUP_TESTS,
     ),
     Mutation("estimator fallback decay", SUP, "if decay_s > 0.0:", "if False:", SUP_TESTS),

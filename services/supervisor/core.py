@@ -43,6 +43,7 @@ class SupervisorCore:
         self.tank_energy_j, self.alpha, self.phi = first.tank_energy_j, first.alpha, first.phi
         self.p_plus_initial = first.p_plus_w
         self.p_plus = self.p_plus_initial.copy()
+        self.p_plus_sum_w = float(self.p_plus.sum())  # the measured-power check's bound: set with p_plus
         self.lifecycle = Lifecycle.INIT
         self.countdown = 0
         self.veto_reason = ""
@@ -66,7 +67,7 @@ class SupervisorCore:
         self._reset_until_s: float | None = None  # a reset waiting out a stale input, until then
         self._floor_breach = False
         self._estimator_silent_s = 0.0
-        self._p_plus_hold = self.p_plus.copy()
+        self._p_plus_hold = self.p_plus  # p_plus is replaced, never changed in place: no copy is needed
         self._history = [[0.0] * M_AXES for _ in range(HISTORY)]  # p_plus(k) of limits(k), per slot
         self._history_seq = [-1] * HISTORY
         s = cfg.supervisor
@@ -77,6 +78,8 @@ class SupervisorCore:
         self._ft_stale_since_s: float | None = None  # when telemetry began to report a silent F/T source
         self.params = LiveParams(cfg, "supervisor")  # p_min, p_max and the limits, at tick boundaries
         self.fault_stale_state = faults.schedule(cfg.scenario.faults, "supervisor.stale_state")
+        self._vectors_of: RobotState | None = None  # the state _state_vectors were taken from
+        self._state_vectors = ((0.0,) * 3,) * 3
 
     @property
     def vetoed(self) -> bool:
@@ -212,10 +215,12 @@ class SupervisorCore:
         c, s = self.cfg.controller, self.cfg.supervisor
         if inp.p_plus is not None and not inp.estimator_stale:
             self._estimator_silent_s = 0.0
-            self.p_plus = np.array(
-                [clip(v, c.p_min, c.p_max) for v in np.asarray(inp.p_plus.p_plus_w, dtype=float).tolist()]
-            )
-            self._p_plus_hold = self.p_plus.copy()
+            estimate = np.asarray(inp.p_plus.p_plus_w, dtype=float).tolist()
+            approved = [clip(v, c.p_min, c.p_max) for v in estimate]
+            self.p_plus = self._p_plus_hold = np.array(approved)
+            self.p_plus_sum_w = 0.0
+            for v in approved:  # in index order, as numpy sums a 3-vector (a -0.0 total reads +0.0)
+                self.p_plus_sum_w += v
             return
         self._estimator_silent_s += self.dt
         decay_s = self._estimator_silent_s - s.estimator_hold_s
@@ -224,6 +229,7 @@ class SupervisorCore:
             self.p_plus = np.clip(
                 self.p_plus_initial + w * (self._p_plus_hold - self.p_plus_initial), c.p_min, c.p_max
             )
+            self.p_plus_sum_w = float(self.p_plus.sum())
 
     def estimator_fallback(self) -> bool:
         """The estimator is missing: p_plus is being held, then decayed to p_plus_initial."""
@@ -282,24 +288,29 @@ class SupervisorCore:
             return "energy_mismatch"
         return ""
 
+    def _vectors(self, st: RobotState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """The TCP's (force, speed, position) of st as float 3-tuples, taken once for every check of it."""
+        if st is not self._vectors_of:
+            (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
+            x, y, z, *_ = st.actual_TCP_pose.tolist()
+            self._vectors_of, self._state_vectors = st, ((fx, fy, fz), (vx, vy, vz), (x, y, z))
+        return self._state_vectors
+
     def _filter_power(self, st: RobotState) -> None:
         """Low-pass -F.v from every finite state, in every lifecycle, so a reset sees the robot at rest."""
-        (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
-        force, speed = (fx, fy, fz), (vx, vy, vz)
+        force, speed, _ = self._vectors(st)
         if all(map(math.isfinite, force + speed)):
             self.measured_power_w += self._power_a * (-dot(force, speed) - self.measured_power_w)
 
     def _check_state(self, st: RobotState, own_stop: bool = False) -> str:
         """own_stop: the robot's protective stop is the latched veto's, not a failure of its own."""
         s = self.cfg.supervisor
-        (fx, fy, fz, *_), (vx, vy, vz, *_) = st.actual_TCP_force.tolist(), st.actual_TCP_speed.tolist()
-        x, y, z, *_ = st.actual_TCP_pose.tolist()
-        force, speed = (fx, fy, fz), (vx, vy, vz)
+        force, speed, (x, y, z) = self._vectors(st)
         if not all(map(math.isfinite, (*force, *speed, x, y, z))):
             return "nonfinite_state"
         if st.safety_mode != SAFETY_MODE_NORMAL and not own_stop:
             return "robot_protective_stop"  # the robot stopped itself (a Stop, its own limits)
-        if self.measured_power_w > float(self.p_plus.sum()) + s.power_margin_w:
+        if self.measured_power_w > self.p_plus_sum_w + s.power_margin_w:
             return "measured_power"  # F.v the robot puts into the world, independent of telemetry
         if math.sqrt(dot(speed, speed)) > s.tcp_speed_max:
             return "tcp_speed"

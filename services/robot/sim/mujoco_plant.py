@@ -71,7 +71,8 @@ class MujocoUr10ePlant:
         self._quat = np.zeros(4)
         self._rotvec = np.zeros(3)
         self._vel = np.zeros(6)
-        self._inv_qd_max = 1.0 / self.qd_max
+        self._inv_qd_max = (1.0 / self.qd_max).tolist()
+        self._xfrc_maybe_set = False  # the box's xfrc_applied may be non-zero (a push, a viewer)
         self._views()
         self._mass_edges = mass_edges(cfg.scenario.mass_steps, cfg.scenario.box_mass)
         self._next_mass = 0
@@ -108,7 +109,7 @@ class MujocoUr10ePlant:
         d.qpos[9:13] = (1.0, 0.0, 0.0, 0.0)
         d.act[self._act] = self.layout.home_q
         mujoco.mj_forward(m, d)
-        self._forwarded = True
+        self._forwarded, self._xfrc_maybe_set = True, False  # mj_resetData zeroed xfrc_applied
         self.rng = np.random.default_rng(self.cfg.scenario.seed)
         return self._read()
 
@@ -119,15 +120,18 @@ class MujocoUr10ePlant:
             self._set_box_mass(self._mass_edges[self._next_mass][2])
             self._next_mass += 1
         qd = np.asarray(qd_target, dtype=float)
-        ratio = float((np.abs(qd) * self._inv_qd_max).max())
+        # in floats, as float((np.abs(qd) * (1 / qd_max)).max()) for finite qd, all that the contract admits
+        ratio = max([abs(v) * w for v, w in zip(qd.tolist(), self._inv_qd_max, strict=True)])
         if ratio > 1.0:
             qd = qd / ratio
         self._ctrl_v[:] = qd
         self._ctrl_p[:] = qd
         n = self.substeps(dt)
         push = human_force(t + 0.5 * dt, self.cfg.scenario)
-        if push or self._xfrc_v.any():
-            self._xfrc_v[:] = -push * self._push
+        if push or self._xfrc_maybe_set:  # the box's applied force is read only when it may be set
+            self._xfrc_maybe_set = bool(push)
+            if push or self._xfrc_v.any():
+                self._xfrc_v[:] = -push * self._push
         if self._forwarded and self._first_substep():
             n -= 1
         if n:
@@ -178,8 +182,8 @@ class MujocoUr10ePlant:
 
     def forget_forward(self) -> None:
         """The model or data changed outside a step (a mass step, a viewer): the next step recomputes
-        every stage."""
-        self._forwarded = False
+        every stage (and reads the box's applied force again)."""
+        self._forwarded, self._xfrc_maybe_set = False, True
 
     def tool_wrench(self) -> np.ndarray:
         """World-on-tool wrench at the flange, base frame, tool weight removed (noise-free).
