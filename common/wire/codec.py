@@ -34,6 +34,7 @@ ENCODING = "application/msgpack"  # zenoh.Encoding has no constant for it: zenoh
 MAX_PAYLOAD = 64 * 1024  # bytes, checked before unpacking
 MAX_DIM = 64  # longest array when the caller does not fix n or m
 MAX_STR = 256  # longest string field
+MAX_METRICS = 48  # most entries of a status' metrics map (robot-ur, on a UR, reports 33; msgpack allows 64)
 _UNPACK = {
     "raw": False,
     "strict_map_key": True,
@@ -178,9 +179,9 @@ def _life(name: str, v: Any) -> Lifecycle:
 
 
 def _fmap(name: str, v: Any) -> dict[str, float]:
-    """A small map of names to finite floats (at most 32 entries)."""
-    if type(v) is not dict or len(v) > 32:
-        raise DecodeError(f"{name}: expected a map of at most 32 numbers")
+    """A small map of names to finite floats (at most MAX_METRICS entries)."""
+    if type(v) is not dict or len(v) > MAX_METRICS:
+        raise DecodeError(f"{name}: expected a map of at most {MAX_METRICS} numbers")
     out = {}
     for key, value in v.items():
         if type(key) is not str or len(key) > 64 or type(value) not in (int, float):
@@ -425,7 +426,7 @@ _JSON_SCALAR: dict[str, dict[str, Any]] = {
     "bool": {"type": "boolean"},
     "str": {"type": "string", "maxLength": MAX_STR},
     "life": {"type": "string", "enum": [v.name for v in Lifecycle]},
-    "fmap": {"type": "object", "additionalProperties": {"type": "number"}},
+    "fmap": {"type": "object", "maxProperties": MAX_METRICS, "additionalProperties": {"type": "number"}},
 }
 
 

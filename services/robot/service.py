@@ -54,6 +54,7 @@ class RobotShell:
         self.stops_seen = 0
         self.basis_ticks = watchdog_ticks(self.cfg.robot)  # limits judging a tick this old are stale
         self.stale_limits = 0  # realtime ticks not enabled because the limits judged an old tick
+        self.late_limits = 0  # realtime ticks not enabled because the newest limits arrived too long ago
         self.latency = LatencyLog()
         self.published_t: dict[int, float] = {}
         self.ft_device = self._ft_device()
@@ -112,6 +113,7 @@ class RobotShell:
         names = [f.name for f in dataclasses.fields(c) if f.name != "last_error"]
         out = {f"robot_{name}": float(getattr(c, name)) for name in names}
         out["robot_stale_limits"] = float(self.stale_limits)
+        out["robot_late_limits"] = float(self.late_limits)
         if self.rtde_server is not None:
             server, rc = self.rtde_server, self.rtde_server.counters
             out["rtde_clients"] = float(server.client_count)
@@ -155,6 +157,7 @@ class RobotShell:
         if self.node.mode == "lockstep" or not running:
             return running, veto
         if (now - lim.t) * 1e3 > self.cfg.supervisor.heartbeat_timeout_ms:
+            self.late_limits += 1
             return False, veto
         if k - limits.basis_seq >= self.basis_ticks:
             self.stale_limits += 1

@@ -11,7 +11,10 @@ event, the simulated UR's "program stopped (watchdog ...)", came before the test
 
 A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
 re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
-after 1-5 holds. A push that held is retried, the other named event, at most PUSH_RETRIES times.
+after 1-5 holds. A push that held is retried, the second named event, at most PUSH_RETRIES times, as
+is one in which robot-ur stopped the arm itself, with no HOLD, on limits that came too late (the
+third; its status counts the ticks). One push here with no HOLD but 9 % of its deadlines missed had
+about 150 commands more ignored than the arming window gives, and its median |eps| was 14 % off.
 The last attempt is compared as it is: the lockstep reference replays its holds with the
 supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
 (docs/faults.md). That replay is close, not exact (two CI runs: 0.101 and 0.103 m against their
@@ -86,6 +89,19 @@ def watchdog_stops(child: procs.Child) -> list[re.Match[str]]:
             "watchdog" in m.group(2)]  # fmt: skip
 
 
+def push_retry_cause(child: procs.Child, held: list[str], status: dict | None) -> str:
+    """The named fail-safe event that made a push unlike its lockstep reference, "" if none: the
+    simulated UR's watchdog stop, a HOLD, or robot-ur's own controlled stop on limits that arrived
+    too late or judged too old a tick (its status' robot_late_limits and robot_stale_limits: ticks
+    it did not move, with no HOLD in the limits), which no lockstep run replays."""
+    if watchdog_stops(child):
+        return "a watchdog stop"
+    if held:
+        return f"{len(held)} HOLDs"
+    stopped = sum(status.get(k, 0.0) for k in ("robot_late_limits", "robot_stale_limits")) if status else 0
+    return f"robot-ur's stop on late or stale limits for {stopped:.0f} ticks" if stopped else ""
+
+
 def robot_status(system: System) -> dict | None:
     """robot-ur's status metrics (its counters): a query, from the collector's session and then from a
     fresh client's (the collector's sometimes gets no reply, as System.status says), up to 3 times."""
@@ -114,12 +130,12 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
             with simulated_ur(c, tmp_path) as child:
                 with System(c, "realtime", robot_service="robot-ur") as system:
                     end = system.wait_for_end()
+                    status = robot_status(system)  # its counters at the end, before the shutdown's holds
                     ur = system.result(end).summary
                     t_end = system.collector.state[end].timestamp  # the simulated UR's clock
-                    status = robot_status(system)
                     held = replayed_holds(system, end, physics_clock=True)
                 child.stop()
-            why = "a watchdog stop" if watchdog_stops(child) else f"{len(held)} HOLDs" if held else ""
+            why = push_retry_cause(child, held, status)
             if not why or attempt == PUSH_RETRIES:
                 break
             print(f"\npush: retry {attempt + 1} of {PUSH_RETRIES} after {why} (the host stalled robot-ur)")

@@ -270,7 +270,7 @@ def test_wrong_types(cls):
             continue
         wrongs = [None, [1.0] * 6, {"a": 1}]
         if isinstance(value, dict):  # a map of numbers: its wrong forms are other maps
-            wrongs = [None, [1.0] * 6, {"a": "x"}, {f"k{i}": 1.0 for i in range(40)}]
+            wrongs = [None, [1.0] * 6, {"a": "x"}, {f"k{i}": 1.0 for i in range(M.MAX_METRICS + 1)}]
         elif isinstance(value, bytes):
             wrongs += [np.zeros(6).tolist(), "x" * 48, 1.0]
         elif isinstance(value, bool):
@@ -424,3 +424,16 @@ def test_the_wire_bytes_of_every_kind_are_unchanged():
     assert wire_sha256(samples) == WIRE_SHA256
     changed = [s._replace(seq=4) if isinstance(s, Limits) else s for s in samples]
     assert wire_sha256(changed) != WIRE_SHA256
+
+
+def test_a_status_decodes_with_up_to_max_metrics_entries_and_no_more():
+    """robot-ur on a UR reports 33 metrics (process, latency, the core's and the shell's counters)."""
+
+    def status(n: int) -> bytes:
+        metrics = {f"m{i}": float(i) for i in range(n)}
+        return M.encode(Status("robot", Lifecycle.RUNNING, 10, 0, 0, "", "abc", "zid", metrics))
+
+    assert len(M.decode(Status, status(33)).metrics) == 33
+    assert len(M.decode(Status, status(M.MAX_METRICS)).metrics) == M.MAX_METRICS
+    with pytest.raises(M.DecodeError, match=f"at most {M.MAX_METRICS} numbers"):
+        M.decode(Status, status(M.MAX_METRICS + 1))

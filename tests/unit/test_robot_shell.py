@@ -256,10 +256,12 @@ def test_realtime_limits_about_an_old_tick_do_not_enable_motion_however_fresh_th
         assert shell.gate(limits(41, run, basis_seq=k - 10), now, k) == (False, False)
         assert shell.gate(limits(42, run, basis_seq=-1), now, k) == (False, False)  # judged nothing
         assert shell.counter_metrics()["robot_stale_limits"] == 2.0
+        assert shell.counter_metrics()["robot_late_limits"] == 0.0  # the control: each arrived just now
         late = limits(43, run, basis_seq=k, t=now - 0.021)  # judged tick k, but arrived 21 ms ago
         assert shell.gate(late, now, k) == (False, False)
         assert shell.gate(limits(44, Lifecycle.HOLD, basis_seq=k), now, k) == (False, False)
         assert shell.counter_metrics()["robot_stale_limits"] == 2.0  # stale by content only
+        assert shell.counter_metrics()["robot_late_limits"] == 1.0  # the 21 ms one (a HOLD is not counted)
         lockstep = RobotShell(FakeNode(cfg, mode="lockstep"), make_robot(cfg))
         try:
             assert lockstep.gate(limits(k, run, basis_seq=-1, t=now - 1.0), now, k) == (True, False)
