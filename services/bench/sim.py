@@ -10,6 +10,9 @@ from upaa.services.bench.stats import row
 
 PHYSICS_TICKS = 2000  # ticks of the physics at rest, measured before and after the run
 TICK_RATIO_TARGET = 2.5  # the in-process tick at most this many bare physics ticks
+# The tick's parts, each a core's step: (name, the core's attribute in Cores, its step method)
+PARTS = (("controller", "controller", "step"), ("estimator", "estimator", "step"),
+         ("supervisor", "supervisor", "step"), ("robot core and plant", "robot", "tick"))  # fmt: skip
 
 
 def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
@@ -84,7 +87,42 @@ def replayed_physics(cfg) -> tuple[float, float]:
     return float(np.median(times)) / 1e3, stray_m
 
 
-def measure(cfg) -> dict[str, float]:
+def tick_parts_us(cfg) -> dict[str, float]:
+    """Where the in-process tick's time goes: the p50 [us] of each core's step in a second run, each
+    step wrapped by a timer (which adds about 0.3 us to what it times), and of the rest of each tick
+    (the runner, the F/T input, the series): the tick less its parts, tick by tick."""
+    import numpy as np
+
+    from upaa.services.runs.inprocess import run_inprocess
+
+    clock = time.perf_counter_ns
+    times: dict[str, list[int]] = {name: [] for name, _, _ in PARTS}
+
+    def timed(step, out: list[int]):
+        def call(*args):
+            t0 = clock()
+            result = step(*args)
+            out.append(clock() - t0)
+            return result
+
+        return call
+
+    def instrument(cores) -> None:
+        for name, core, method in PARTS:
+            obj = getattr(cores, core)
+            setattr(obj, method, timed(getattr(obj, method), times[name]))
+
+    stamps: list[int] = []
+    run_inprocess(cfg, on_tick=lambda _k: stamps.append(clock()), instrument=instrument)
+    parts = {name: np.asarray(v, dtype=np.int64) for name, v in times.items()}
+    # stamps[k] follows tick k's robot step: stamps[k + 1] - stamps[k] is tick k + 1, all its parts
+    rest = np.diff(stamps) - sum(v[1 : len(stamps)] for v in parts.values())
+    out = {name: float(np.median(v)) / 1e3 for name, v in parts.items()}
+    out["rest of the tick"] = float(np.median(rest)) / 1e3
+    return out
+
+
+def measure(cfg) -> dict[str, Any]:
     """The run's real-time factor and its median tick beside the median physics tick.
 
     Medians of per-tick times, so that a shared machine's preemptions (which the mean of a run
@@ -114,6 +152,7 @@ def measure(cfg) -> dict[str, float]:
     else:
         out["physics_tick_us"] = rest
     out["ratio"] = tick / out["physics_tick_us"]
+    out["parts_us"] = tick_parts_us(cfg)
     return out
 
 
@@ -141,4 +180,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             (f"<= {TICK_RATIO_TARGET}", d["ratio"] <= TICK_RATIO_TARGET) if env == "mujoco" else ("", None)
         )
         rows.append(row(f"in-process tick / bare physics tick, p50s ({env})", d["ratio"], target, met))
+        for name, us in d["parts_us"].items():
+            label = f"tick part p50, {name} ({env}; a second, timed run)"
+            rows.append(row(label, us, "diagnostic", unit="us"))
     return {"rows": rows, "details": details}

@@ -66,16 +66,20 @@ def run_inprocess(
     record_digests: bool = False,
     resets: frozenset[int] = frozenset(),
     after_veto_s: float = 0.0,
+    instrument: Callable[[Cores], None] | None = None,
 ) -> RunResult:
     """Tick k: controller(state(k), limits(k-1)) -> speedj(k), telemetry(k); estimator -> p_plus(k);
     supervisor(telemetry(k), state(k), p_plus(k-1)) -> limits(k); robot applies speedj(k-1) over
     [t(k), t(k+1)) gated by limits(k), so speedj(k) acts over [t(k+1), t(k+2)).
 
     resets: the ticks at which an operator's reset reaches the supervisor (`upaa reset`). The run ends
-    at the first veto, or after_veto_s later (to see the stop, and a reset refused or granted)."""
+    at the first veto, or after_veto_s later (to see the stop, and a reset refused or granted).
+    instrument: called with the cores before the first tick (`upaa bench sim` times their steps)."""
     if faults.schedule(cfg.scenario.faults, "ft.silent"):
         raise ConfigError("ft.silent needs the CAN F/T sensor, which only `upaa up` runs")
     cores = make_cores(cfg)
+    if instrument is not None:
+        instrument(cores)
     after_ticks = round(after_veto_s / cfg.robot.dt_s)
     n_max = max_ticks(cfg) + after_ticks
     series = Series(n_max)

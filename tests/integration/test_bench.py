@@ -81,6 +81,12 @@ def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
         assert d["ratio"] == pytest.approx(d["tick_us"] / d["physics_tick_us"])
     # MuJoCo's reference replays the run's own commands: the same physics, to the bit, as the run had
     assert details["mujoco"]["replay_stray_m"] == 0.0 and details["mujoco"]["physics_rest_tick_us"] > 0.0
+    # where the tick goes: each core's step, and the rest; the robot's step does the physics and more
+    for env in ("mujoco", "pointmass"):
+        parts = details[env]["parts_us"]
+        cores = {"controller", "estimator", "supervisor", "robot core and plant"}
+        assert set(parts) == {*cores, "rest of the tick"}
+        assert min(parts.values()) > 0.0 and parts["robot core and plant"] > details[env]["physics_tick_us"]
 
 
 def test_bench_lockstep_reports_the_real_time_factor_and_each_process_cpu(tmp_path):
