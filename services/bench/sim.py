@@ -89,8 +89,9 @@ def replayed_physics(cfg) -> tuple[float, float]:
 
 def tick_parts_us(cfg) -> dict[str, float]:
     """Where the in-process tick's time goes: the p50 [us] of each core's step in a second run, each
-    step wrapped by a timer (which adds about 0.3 us to what it times), and of the rest of each tick
-    (the runner, the F/T input, the series): the tick less its parts, tick by tick."""
+    step wrapped by a timer (one adds about 0.3 us to the tick, 0.1 us of it inside the part it
+    times), and of the rest of each tick (the runner, the F/T input, the series): the tick less its
+    parts, tick by tick."""
     import numpy as np
 
     from upaa.services.runs.inprocess import run_inprocess

@@ -13,8 +13,10 @@ A realtime push may hold (a stale input stopped the arm; the run re-armed by its
 re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
 after 1-5 holds. A push that held is retried, the second named event, at most PUSH_RETRIES times, as
 is one in which robot-ur stopped the arm itself, with no HOLD, on limits that came too late (the
-third; its status counts the ticks). One push here with no HOLD but 9 % of its deadlines missed had
-about 150 commands more ignored than the arming window gives, and its median |eps| was 14 % off.
+third; its status counts the ticks). One push here with no HOLD but 9 % of its deadlines missed was
+14 % off in its median |eps|. robot-ur, asked after the run, had ignored 207 commands (48-54 in a
+clean push, almost all of them while arming). That count took in the time after the run, and late
+limits were not counted yet, so such a stop is the likely cause there, not a shown one.
 The last attempt is compared as it is: the lockstep reference replays its holds with the
 supervisor.stale_state fault, one window per hold, at the times of the UR's clock they judged
 (docs/faults.md). That replay is close, not exact (two CI runs: 0.101 and 0.103 m against their
