@@ -7,7 +7,10 @@ in-process run, test_system.py), where a realtime one on a loaded host varies by
 
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
 Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
-event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to.
+event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to. The kill
+test also retries when the arm was already at rest at robot-ur's SIGKILL after a HOLD or after robot-ur's
+own stop on late limits (both below): its "motion again" is read from the collector, which lags a loaded
+host by up to a second, and a ramp from rest proves nothing.
 
 A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
 re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
@@ -42,6 +45,7 @@ from tests.integration.realtime import (
     cfg,
     faults_set,
     first_stopped_after,
+    hold_spans,
     newest,
     replayed_holds,
     speed,
@@ -117,12 +121,19 @@ def robot_status(system: System) -> dict | None:
     return None
 
 
-def attempts(what: str) -> Iterator[int]:
-    """Attempt numbers; each retry, after the simulated UR's watchdog stopped it, is printed."""
-    for attempt in range(1 + RETRIES):
-        if attempt:
-            print(f"\n{what}: retry {attempt} of {RETRIES} after a watchdog stop (the host stalled robot-ur)")
-        yield attempt
+class ArmAtRest(AssertionError):
+    """The arm was already at rest at robot-ur's SIGKILL, stopped by a named fail-safe event (why)."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(why)
+        self.why = why
+
+
+def gate_stops(system: System) -> float:
+    """robot-ur's controlled stops so far: the ticks it did not move on late or stale limits."""
+    status = robot_status(system)
+    assert status is not None, "robot-ur gave no status"
+    return sum(status.get(k, 0.0) for k in ("robot_late_limits", "robot_stale_limits"))
 
 
 def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds(tmp_path: Path) -> None:
@@ -178,15 +189,20 @@ def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds
 def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(tmp_path: Path) -> None:
     c = cfg(*UR, *LONG)
     with ur_ports():
-        for attempt in attempts("kill"):
+        for attempt in range(1 + RETRIES):
             with simulated_ur(c, tmp_path) as sim, System(c, "realtime", robot_service="robot-ur") as system:
                 try:
                     figures = kill_reset_sigkill(system, sim, c)
+                    break
+                except ArmAtRest as stopped:
+                    why = stopped.why
                 except AssertionError:
-                    if watchdog_stops(sim) and attempt < RETRIES:
-                        continue  # a stall's watchdog stop before the SIGKILL
-                    raise
-                break
+                    if not watchdog_stops(sim):
+                        raise
+                    why = "a watchdog stop before the SIGKILL"
+                if attempt == RETRIES:
+                    raise AssertionError(f"every attempt failed, the last after {why}")
+                print(f"\nkill: retry {attempt + 1} of {RETRIES} after {why} (the host stalled robot-ur)")
     kill_ms, resumed_s, write_gap_s, counted_s, (rest_ms, lead, ramp_ms), line = figures
     print(
         f"\nkill -> stopped {kill_ms:.1f} ms; reset resumed {resumed_s:.2f} s after the stop; SIGKILL -> "
@@ -215,7 +231,9 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
     tools.reset(system.endpoint, c.robot.id)
     t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
                            "motion after the reset")  # fmt: skip
+    k_resumed, stops_resumed = max(system.collector.state), gate_stops(system)
     wait_until(system, lambda: speed(newest(system)[0]) > 0.03, 20.0, "motion again")
+    stops_killed = gate_stops(system)  # the collector lags a loaded host: the arm may have stopped since
     assert not watchdog_stops(child), watchdog_stops(child)[0].group(0)  # none before the SIGKILL
     os.killpg(system.child("robot").proc.pid, signal.SIGKILL)
     m = child.wait_for_line(STOPPED_LINE, 10.0)
@@ -226,4 +244,20 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
                                rf"t={re.escape(m.group(1))} s \(the command ramped from ([\d.]+) rad/s to "
                                rf"zero in ([\d.]+) ms\)", 10.0)  # fmt: skip
     stop = tuple(float(rest.group(i)) for i in (1, 2, 3))  # rest_ms, lead [rad/s], ramp_ms
+    if stop[1] == 0.0:  # the arm was at rest at the SIGKILL: no ramp to judge, if a stall stopped it
+        raise_if_stalled(system, k_resumed, stops_killed - stops_resumed)
     return 1e3 * (t1 - t0), t_resumed - t1, write_gap_s, counted_s, stop, m.group(0)
+
+
+def raise_if_stalled(system: System, k_resumed: int, gate_stopped: float) -> None:
+    """ArmAtRest if a HOLD or robot-ur's own stop on late or stale limits came after the reset's motion
+    (robot tick k_resumed), before the SIGKILL. The limits may come in up to a second late. A HOLD
+    before the SIGKILL judged a state robot-ur sent before its last one; the SIGKILL's own HOLD (on
+    the stale state) judges the last one."""
+    time.sleep(2.0)
+    k_last = max(system.collector.state)
+    held = [h for h in hold_spans(system.collector) if h.last_basis >= k_resumed and h.first_basis < k_last]
+    if held:
+        raise ArmAtRest(f"{len(held)} HOLDs {held} after the reset (state {k_resumed}, last state {k_last})")
+    if gate_stopped:
+        raise ArmAtRest(f"robot-ur's stop on late or stale limits, {gate_stopped:.0f} ticks after the reset")
