@@ -79,7 +79,7 @@ class SupervisorCore:
         self.params = LiveParams(cfg, "supervisor")  # p_min, p_max and the limits, at tick boundaries
         self.fault_stale_state = faults.schedule(cfg.scenario.faults, "supervisor.stale_state")
         self._vectors_of: RobotState | None = None  # the state _state_vectors were taken from
-        self._state_vectors = ((0.0,) * 3,) * 3
+        self._state_vectors: tuple | None = None  # filled from the first state
 
     @property
     def vetoed(self) -> bool:

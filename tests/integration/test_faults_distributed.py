@@ -150,22 +150,23 @@ def veto_attempt(c, reason: str, last: bool) -> list[HoldSpan]:
     """One run, checked; or (not the last attempt) the HOLDs that explain a late veto, unchecked."""
     with System(c, "realtime") as system:
         vetoes = Vetoes(system)
-        wait_until(system, lambda: vetoes.seen, 30.0, "the veto")
-        veto = vetoes.seen[0]
-        assert veto.reason == reason, story(system)
-        # the robot tick the veto judged: after the fault began (less a watchdog period, the most a
-        # moving robot's limits may lag its own tick), within the lockstep bound of 50 ticks after it
-        # (the summary's veto_robot_tick: the Veto message may come before the collector has the limits)
-        judged = wait_until(system, system.collector.veto, 5.0, "the vetoed limits").basis_seq
-        spans = hold_spans(system.collector)
-        held = [h for h in spans if h.last_basis >= K2 - BEFORE_TICKS and h.first_basis <= judged]
-        in_window = K2 - 10 <= judged <= K2 + 50
-        if not in_window and held and not last:
+        try:
+            wait_until(system, lambda: vetoes.seen, 30.0, "the veto")
+            veto = vetoes.seen[0]
+            assert veto.reason == reason, story(system)
+            # the robot tick the veto judged: after the fault began (less a watchdog period, the most a
+            # moving robot's limits may lag its own tick), within the lockstep bound of 50 ticks after it
+            # (the summary's veto_robot_tick: the Veto message may come before the collector has the limits)
+            judged = wait_until(system, system.collector.veto, 5.0, "the vetoed limits").basis_seq
+            spans = hold_spans(system.collector)
+            held = [h for h in spans if h.last_basis >= K2 - BEFORE_TICKS and h.first_basis <= judged]
+            in_window = K2 - 10 <= judged <= K2 + 50
+            if not in_window and held and not last:
+                return held
+            assert in_window, (judged, K2, spans, first_running(system.collector), story(system))
+            check_the_stop(system, veto)
+        finally:
             vetoes.sub.undeclare()
-            return held
-        assert in_window, (judged, K2, spans, first_running(system.collector), story(system))
-        check_the_stop(system, veto)
-        vetoes.sub.undeclare()
     return []
 
 
