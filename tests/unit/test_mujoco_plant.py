@@ -228,3 +228,33 @@ def test_the_first_substep_from_the_last_forward_is_bit_for_bit_mj_step():
 
     wrong, _ = run(keeps_forward)
     assert not np.array_equal(wrong, stepped)
+
+
+def test_the_sub_steps_without_sensors_give_the_same_bits(monkeypatch):
+    """The full sub-steps run with MuJoCo's sensor stages off (_substeps_unsensed): the readings and
+    MuJoCo's state are the bits of sub-steps with the sensors on, over contact and a person's push.
+    The control: the sub-steps really skip the sensors (sensordata stays as it was)."""
+    import upaa.services.robot.sim.mujoco_plant as mp
+
+    cfg = make_cfg(initial_gap_m=0.01, name="hrc", human_start_s=0.1, human_ramp_s=0.1, human_hold_s=0.1,
+                   human_release_s=0.1, human_peak_n=20.0)  # fmt: skip
+
+    def run():
+        plant, readings = MujocoUr10ePlant(cfg), []
+        push(cfg, seconds=0.5, plant=plant, readings=readings)
+        d = plant.data
+        return np.array([np.concatenate(r) for r in readings]), np.concatenate((d.qpos, d.qvel, d.act))
+
+    unsensed, unsensed_end = run()
+    monkeypatch.setattr(mp, "SENSORS_OFF", 0)
+    sensed, sensed_end = run()
+    assert np.array_equal(unsensed, sensed) and np.array_equal(unsensed_end, sensed_end)
+    assert np.abs(sensed[:, -3:] - sensed[0, -3:]).max() > 1e-3  # the box was pushed
+    monkeypatch.undo()
+    plant = MujocoUr10ePlant(cfg)
+    push(cfg, seconds=0.2, plant=plant, readings=[])
+    before = plant.data.sensordata.copy()
+    plant._substeps_unsensed(3)
+    assert np.array_equal(plant.data.sensordata, before)
+    mp.mujoco.mj_step(plant.model, plant.data, 3)
+    assert not np.array_equal(plant.data.sensordata, before)

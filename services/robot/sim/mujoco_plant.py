@@ -18,6 +18,7 @@ from upaa.services.robot.sim.varying import mass_edges
 # Anti-windup: the integrated position reference may lead q by at most this much [rad]. Normal
 # tracking errors are ~1e-4 rad; the window only matters once a joint saturates its torque.
 REF_WINDOW = 0.01
+SENSORS_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 _latest: weakref.ref[MujocoUr10ePlant] | None = None  # the newest plant; the viewer attaches to it
 
 
@@ -56,6 +57,7 @@ class MujocoUr10ePlant:
         m = self.model
         self.qd_max = ur10e.QD_MAX.copy()
         self.h = float(m.opt.timestep)
+        self._opt = m.opt
         self._flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
         self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
         self._box = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "box")
@@ -135,7 +137,7 @@ class MujocoUr10ePlant:
         if self._forwarded and self._first_substep():
             n -= 1
         if n:
-            mujoco.mj_step(m, d, n)
+            self._substeps_unsensed(n)
         self.window_reference()
         mujoco.mj_forward(m, d)  # sensors and sites at the new state, not one sub-step old
         self._forwarded = True
@@ -154,6 +156,18 @@ class MujocoUr10ePlant:
         else:
             d = self.data
             d.act[self._act] = np.clip(d.act[self._act], q - REF_WINDOW, q + REF_WINDOW)
+
+    def _substeps_unsensed(self, n: int) -> None:
+        """n mj_step sub-steps with MuJoCo's sensor stages off: nothing reads their sensors (mj_forward
+        after them takes the readings), and the F/T sensors' stage runs mj_rnePostConstraint, whose
+        outputs (cacc, cfrc_int, cfrc_ext) no dynamics stage uses, so qpos, qvel and act are the same."""
+        opt = self._opt
+        flags = opt.disableflags  # as they are now (a viewer may change them)
+        opt.disableflags = flags | SENSORS_OFF
+        try:
+            mujoco.mj_step(self.model, self.data, n)
+        finally:
+            opt.disableflags = flags
 
     def _first_substep(self) -> bool:
         """mj_step's first sub-step without its position and velocity stages, bit for bit the same.
