@@ -9,82 +9,120 @@ from typing import Any
 from upaa.services.bench.stats import row
 
 PHYSICS_TICKS = 2000  # ticks of the physics at rest, measured before and after the run
+BLOCK_TICKS = 250  # the reference replays the run's ticks in blocks of this many (0.5 s of the run)
 TICK_RATIO_TARGET = 2.5  # the in-process tick at most this many bare physics ticks
 # The tick's parts, each a core's step: (name, the core's attribute in Cores, its step method)
 PARTS = (("controller", "controller", "step"), ("estimator", "estimator", "step"),
          ("supervisor", "supervisor", "step"), ("robot core and plant", "robot", "tick"))  # fmt: skip
 
 
-def physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
-    """The median time [us] of one tick of the plant alone, no controller, holding still.
-
-    MuJoCo: the same model and scene, `mj_step` over the tick's sub-steps (four at 0.5 ms), from the
-    start pose with the box at rest on the table: as many contacts as a push, but the warm-started
-    solver converges in about one iteration instead of two or three, so less work than a push (a
-    diagnostic; the reference is replayed_physics). The point mass: its own step, tracking a constant
-    command (it has no physics below)."""
-    import numpy as np
-
-    from upaa.services.robot.sim import make_plant
-
-    plant = make_plant(cfg)
-    plant.reset()
-    dt, clock = cfg.robot.dt_s, time.perf_counter_ns
-    times = np.empty(ticks, dtype=np.int64)
-    if cfg.robot.env == "mujoco":
-        import mujoco
-
-        m, d, n = plant.model, plant.data, plant.substeps(dt)
-        for k in range(ticks):
-            t0 = clock()
-            mujoco.mj_step(m, d, n)
-            times[k] = clock() - t0
-    else:
-        qd = np.zeros(plant.n_joints)
-        qd[cfg.task.axis] = cfg.task.speed
-        for k in range(ticks):
-            t0 = clock()
-            plant.step(qd, dt, k * dt)
-            times[k] = clock() - t0
-    return float(np.median(times)) / 1e3
-
-
-def replayed_physics(cfg) -> tuple[float, float]:
-    """MuJoCo: (the median time [us] of `mj_step` over a tick's sub-steps, replaying the pushing run's
-    own commands tick by tick with no controller, how far the replayed box strays from the run's [m]).
-
-    The run is repeated untimed to record each tick's ctrl and xfrc_applied; the replay sets them on
-    a fresh plant and times only `mj_step`, so it does the physics of the very push (contacts,
-    solver iterations) the in-process tick does. A stray of 0 shows that it did."""
+def rest_physics_tick_us(cfg, ticks: int = PHYSICS_TICKS) -> float:
+    """MuJoCo: the median time [us] of `mj_step` over a tick's sub-steps (four at 0.5 ms) from the start
+    pose with the box at rest on the table, no controller. As many contacts as a push, but the
+    warm-started solver converges in about one iteration instead of two or three, so less work than
+    a push: a diagnostic (the reference is BesideTheRun's replay)."""
     import mujoco
     import numpy as np
 
     from upaa.services.robot.sim import make_plant
-    from upaa.services.robot.sim.mujoco_plant import latest_plant
-    from upaa.services.runs.inprocess import run_inprocess
 
-    ctrls, pushes = [], []
-
-    def record(_k: int) -> None:
-        d = latest_plant().data
-        ctrls.append(d.ctrl.copy())
-        pushes.append(d.xfrc_applied.copy())
-
-    box_run = run_inprocess(cfg, on_tick=record).series["box"]  # row k: the box at state(k)
     plant = make_plant(cfg)
     plant.reset()
     m, d, n, clock = plant.model, plant.data, plant.substeps(cfg.robot.dt_s), time.perf_counter_ns
-    times = np.empty(len(ctrls), dtype=np.int64)
-    box = np.empty((len(ctrls), 3))
-    for k, (ctrl, push) in enumerate(zip(ctrls, pushes, strict=True)):
-        d.ctrl[:], d.xfrc_applied[:] = ctrl, push
+    times = np.empty(ticks, dtype=np.int64)
+    for k in range(ticks):
         t0 = clock()
         mujoco.mj_step(m, d, n)
         times[k] = clock() - t0
-        plant.window_reference()  # as the plant's step does after its sub-steps
-        box[k] = d.qpos[6:9]  # the box at state(k + 1)
-    stray_m = float(np.abs(box[:-1] - box_run[1:]).max()) if len(box) > 1 else 0.0
-    return float(np.median(times)) / 1e3, stray_m
+    return float(np.median(times)) / 1e3
+
+
+class BesideTheRun:
+    """The reference, timed beside the run it is the reference of: every BLOCK_TICKS ticks the run
+    pauses (in its on_tick hook, not in a timed tick) while a second plant replays those ticks.
+
+    The host's speed drifts over seconds here (the numpy reference of `bench core` doubles between
+    runs), and a reference timed after the run met another phase than the run did: one invocation's
+    ratio swung 2.8-4.1x for the same code. Block by block, subject and reference share each phase.
+
+    MuJoCo: each tick's ctrl and xfrc_applied, as the run's plant stepped with them, are set on a
+    fresh plant, and only `mj_step` over the tick's sub-steps is timed (then the plant's anti-windup
+    window, as its step does): the physics of the very push (contacts, solver iterations), hot. The
+    replayed box must follow the run's (stray_m, 0: the same physics to the bit). The point mass: the
+    plant's own step, timed, on the command the run's plant was given."""
+
+    def __init__(self, cfg) -> None:
+        from upaa.services.robot.sim import make_plant
+
+        self.cfg, self.plant, self.clock = cfg, make_plant(cfg), time.perf_counter_ns
+        self.plant.reset()
+        self.mujoco = cfg.robot.env == "mujoco"
+        self.run_plant = self.robot = None
+        self.pending: list = []  # the block's ticks not replayed yet
+        self.times: list[int] = []  # per replayed tick [ns]
+        self.starts: list[int] = []  # per run tick: when its hook began, and ended [ns]
+        self.ends: list[int] = []
+        self.stray_m = 0.0  # the replayed box's largest stray from the run's [m]
+        self.box_run: list = []  # MuJoCo: the run's box, tick by tick
+
+    def instrument(self, cores) -> None:
+        self.robot, self.run_plant = cores.robot, cores.robot.plant
+
+    def on_tick(self, _k: int) -> None:
+        t_in = self.clock()
+        if self.mujoco:
+            d = self.run_plant.data
+            self.pending.append((d.ctrl.copy(), d.xfrc_applied.copy()))
+            self.box_run.append(d.qpos[6:9].copy())  # the box at the state this tick made
+        else:
+            self.pending.append((self.robot.qd_cmd.copy(), (self.robot.seq - 1) * self.robot.dt))
+        if len(self.pending) >= BLOCK_TICKS:
+            self.replay()
+        self.starts.append(t_in)
+        self.ends.append(self.clock())
+
+    def replay(self) -> None:
+        """The pending ticks on the reference plant, each timed."""
+        import numpy as np
+
+        plant, clock, dt = self.plant, self.clock, self.cfg.robot.dt_s
+        if self.mujoco:
+            import mujoco
+
+            m, d, n = plant.model, plant.data, plant.substeps(dt)
+            k0 = len(self.times)
+            for i, (ctrl, push) in enumerate(self.pending):
+                d.ctrl[:], d.xfrc_applied[:] = ctrl, push
+                t0 = clock()
+                mujoco.mj_step(m, d, n)
+                self.times.append(clock() - t0)
+                plant.window_reference()  # as the plant's step does after its sub-steps
+                stray = float(np.abs(d.qpos[6:9] - self.box_run[k0 + i]).max())
+                self.stray_m = max(self.stray_m, stray)
+        else:
+            for qd, t in self.pending:
+                t0 = clock()
+                plant.step(qd, dt, t)
+                self.times.append(clock() - t0)
+        self.pending.clear()
+
+    def tick_us(self) -> float:
+        """The run's median tick [us]: from the end of one tick's hook to the start of the next's."""
+        import numpy as np
+
+        return float(np.median(np.subtract(self.starts[1:], self.ends[:-1]))) / 1e3
+
+    def hook_s(self) -> float:
+        """The time the run spent in this hook [s] (the replay and its recording), which is no tick's."""
+        import numpy as np
+
+        return float(np.subtract(self.ends, self.starts).sum()) / 1e9
+
+    def physics_tick_us(self) -> float:
+        """The reference: the median replayed tick [us]."""
+        import numpy as np
+
+        return float(np.median(self.times)) / 1e3
 
 
 def tick_parts_us(cfg) -> dict[str, float]:
@@ -124,35 +162,33 @@ def tick_parts_us(cfg) -> dict[str, float]:
 
 
 def measure(cfg) -> dict[str, Any]:
-    """The run's real-time factor and its median tick beside the median physics tick.
+    """The run's real-time factor and its median tick beside the median physics tick, timed beside it.
 
     Medians of per-tick times, so that a shared machine's preemptions (which the mean of a run
-    would carry) do not decide the ratio; the real-time factor is the whole run's. The reference is
-    the replayed push on MuJoCo and the plant's own step on the point mass."""
-    import numpy as np
-
+    would carry) do not decide the ratio; the real-time factor is the whole run's, less the time the
+    run paused for the reference. The reference is the replayed push on MuJoCo and the plant's own
+    step on the point mass (BesideTheRun)."""
     from upaa.services.runs.inprocess import run_inprocess
 
-    before = physics_tick_us(cfg)
-    stamps: list[int] = []
+    before = rest_physics_tick_us(cfg) if cfg.robot.env == "mujoco" else 0.0
+    beside = BesideTheRun(cfg)
     w0 = time.perf_counter()
-    res = run_inprocess(cfg, on_tick=lambda _k: stamps.append(time.perf_counter_ns()))
-    wall = time.perf_counter() - w0
-    rest = 0.5 * (before + physics_tick_us(cfg))
-    tick = float(np.median(np.diff(stamps))) / 1e3
+    res = run_inprocess(cfg, on_tick=beside.on_tick, instrument=beside.instrument)
+    wall = time.perf_counter() - w0 - beside.hook_s()
+    beside.replay()  # the last block
     out = {
         "sim_time_s": res.summary["sim_time_s"],
         "wall_s": wall,
         "rtf": res.summary["sim_time_s"] / wall,
         "ticks": res.summary["ticks"],
-        "tick_us": tick,
+        "tick_us": beside.tick_us(),
+        "physics_tick_us": beside.physics_tick_us(),
+        "replayed_ticks": len(beside.times),  # the reference replayed every tick of the run
     }
     if cfg.robot.env == "mujoco":
-        out["physics_rest_tick_us"] = rest
-        out["physics_tick_us"], out["replay_stray_m"] = replayed_physics(cfg)
-    else:
-        out["physics_tick_us"] = rest
-    out["ratio"] = tick / out["physics_tick_us"]
+        out["physics_rest_tick_us"] = 0.5 * (before + rest_physics_tick_us(cfg))
+        out["replay_stray_m"] = beside.stray_m
+    out["ratio"] = out["tick_us"] / out["physics_tick_us"]
     out["parts_us"] = tick_parts_us(cfg)
     return out
 
@@ -173,7 +209,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             stray = d["replay_stray_m"]
             rows.append(row("replayed box's largest stray from the run's", stray, "0", stray == 0.0, "m"))
         else:
-            physics = "the plant's own step"
+            physics = "the plant's own step, the run's commands replayed"
         rows.append(
             row(f"bare physics tick p50 ({env}: {physics})", d["physics_tick_us"], "reference", None, "us")
         )

@@ -29,6 +29,9 @@ def test_bench_writes_json_and_a_table_for_each_benchmark(tmp_path):
         table = (tmp_path / f"{name}.md").read_text()
         assert table.startswith(f"## {name}\n") and "| measure | value |" in table
         assert len(table.splitlines()) >= 6 + len(result["rows"])
+    core = json.loads((tmp_path / "core.json").read_text())["details"]
+    for env in ("pointmass", "mujoco"):  # the reference beside the step: 100 calls after each 100 steps
+        assert core[env]["tick"]["n"] == 200 and core[env]["reference"]["n"] == 200
     host = json.loads((tmp_path / "host.json").read_text())["details"]
     for phase in ("idle", "busy"):  # 0.5 s of 2 ms periods: about 250, none shorter than a period
         assert host[phase]["n"] == 250 and host[phase]["period_ms"]["p50"] >= 1.9
@@ -79,6 +82,8 @@ def test_bench_sim_reports_the_tick_beside_the_bare_physics(tmp_path):
         # the tick contains the physics (and more), so it cannot be shorter
         assert d["rtf"] > 0.0 and d["physics_tick_us"] > 0.0 and d["tick_us"] > d["physics_tick_us"]
         assert d["ratio"] == pytest.approx(d["tick_us"] / d["physics_tick_us"])
+        # the reference was timed beside the run, block by block, on every one of its ticks
+        assert d["replayed_ticks"] == d["ticks"] > 0
     # MuJoCo's reference replays the run's own commands: the same physics, to the bit, as the run had
     assert details["mujoco"]["replay_stray_m"] == 0.0 and details["mujoco"]["physics_rest_tick_us"] > 0.0
     # where the tick goes: each core's step, and the rest; the robot's step does the physics and more
