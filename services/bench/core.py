@@ -84,7 +84,6 @@ def wire_times(cfg, n: int) -> dict[str, dict[str, float]]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-
     from upaa.common.config import load_config
 
     rows, details = [], {}

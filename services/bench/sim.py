@@ -42,8 +42,9 @@ class BesideTheRun:
     pauses (in its on_tick hook, not in a timed tick) while a second plant replays those ticks.
 
     The host's speed drifts over seconds here (the numpy reference of `bench core` doubles between
-    runs), and a reference timed after the run met another phase than the run did: one invocation's
-    ratio swung 2.8-4.1x for the same code. Block by block, subject and reference share each phase.
+    runs), and a reference timed after the run met another phase than the run did: the ratio swung
+    2.8-4.1x between invocations of the same code. Block by block, subject and reference share each
+    phase.
 
     MuJoCo: each tick's ctrl and xfrc_applied, as the run's plant stepped with them, are set on a
     fresh plant, and only `mj_step` over the tick's sub-steps is timed (then the plant's anti-windup
