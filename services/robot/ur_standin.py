@@ -89,7 +89,7 @@ class SimulatedUr:
                      s.kick_seq * dt, s.write_seq * dt, s.counters.late_cycles)  # fmt: skip
         if self.stopped_t is None:
             return
-        t = self.core.t - dt  # the start of the tick that ended in this state
+        t = (self.core.seq - 1) * dt  # the start of the tick that ended in this state, as s.seq * dt is taken
         if self.zero_t is None and not self.core.qd_cmd.any():
             self.zero_t = t
         if self.zero_t is not None and np.all(np.abs(state.actual_qd) < STILL_QD):

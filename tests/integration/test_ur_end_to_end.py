@@ -8,9 +8,10 @@ in-process run, test_system.py), where a realtime one on a loaded host varies by
 The shipped ur_rtde watchdog trips when the host stalls robot-ur for longer (a UR would stop too).
 Each test retries, at most RETRIES times (the push PUSH_RETRIES), only when that named fail-safe
 event, the simulated UR's "program stopped (watchdog ...)", came before the test meant it to. The kill
-test also retries when the arm was already at rest at robot-ur's SIGKILL after a HOLD or after robot-ur's
-own stop on late limits (both below): its "motion again" is read from the collector, which lags a loaded
-host by up to a second, and a ramp from rest proves nothing.
+test also retries when the arm was already at rest at robot-ur's SIGKILL after a HOLD or after one of
+robot-ur's own stops (on late or stale limits, or its watchdog's; both below): its "motion again" is
+read from the collector, which lags a loaded host by up to a second, and a ramp from rest proves
+nothing.
 
 A realtime push may hold (a stale input stopped the arm; the run re-armed by itself), and a hold
 re-anchors x_d at the measured pose, so the box then travels less: 0.025-0.10 m against 0.130 m
@@ -129,11 +130,15 @@ class ArmAtRest(AssertionError):
         self.why = why
 
 
-def gate_stops(system: System) -> float:
-    """robot-ur's controlled stops so far: the ticks it did not move on late or stale limits."""
+OWN_STOPS = ("robot_late_limits", "robot_stale_limits", "robot_watchdog_stops")  # robot-ur's status counters
+
+
+def own_stops(system: System) -> dict[str, float]:
+    """robot-ur's own stops so far: the ticks it did not move on late or stale limits, and its watchdog's
+    stops (no command from the controller for robot.watchdog_ms)."""
     status = robot_status(system)
     assert status is not None, "robot-ur gave no status"
-    return sum(status.get(k, 0.0) for k in ("robot_late_limits", "robot_stale_limits"))
+    return {name: status.get(name, 0.0) for name in OWN_STOPS}
 
 
 def test_the_push_through_ur_rtde_matches_the_zenoh_stand_in_with_the_same_holds(tmp_path: Path) -> None:
@@ -231,9 +236,9 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
     tools.reset(system.endpoint, c.robot.id)
     t_resumed = wait_until(system, lambda: speed(newest(system)[0]) > 0.01 and time.monotonic(), 20.0,
                            "motion after the reset")  # fmt: skip
-    k_resumed, stops_resumed = max(system.collector.state), gate_stops(system)
+    k_resumed, stops_resumed = max(system.collector.state), own_stops(system)
     wait_until(system, lambda: speed(newest(system)[0]) > 0.03, 20.0, "motion again")
-    stops_killed = gate_stops(system)  # the collector lags a loaded host: the arm may have stopped since
+    stops_killed = own_stops(system)  # the collector lags a loaded host: the arm may have stopped since
     assert not watchdog_stops(child), watchdog_stops(child)[0].group(0)  # none before the SIGKILL
     os.killpg(system.child("robot").proc.pid, signal.SIGKILL)
     m = child.wait_for_line(STOPPED_LINE, 10.0)
@@ -245,19 +250,20 @@ def kill_reset_sigkill(system: System, child: procs.Child, c: Config) -> tuple:
                                rf"zero in ([\d.]+) ms\)", 10.0)  # fmt: skip
     stop = tuple(float(rest.group(i)) for i in (1, 2, 3))  # rest_ms, lead [rad/s], ramp_ms
     if stop[1] == 0.0:  # the arm was at rest at the SIGKILL: no ramp to judge, if a stall stopped it
-        raise_if_stalled(system, k_resumed, stops_killed - stops_resumed)
+        grown = {name: n - stops_resumed[name] for name, n in stops_killed.items() if n > stops_resumed[name]}
+        raise_if_stalled(system, k_resumed, grown)
     return 1e3 * (t1 - t0), t_resumed - t1, write_gap_s, counted_s, stop, m.group(0)
 
 
-def raise_if_stalled(system: System, k_resumed: int, gate_stopped: float) -> None:
-    """ArmAtRest if a HOLD or robot-ur's own stop on late or stale limits came after the reset's motion
-    (robot tick k_resumed), before the SIGKILL. The limits may come in up to a second late. A HOLD
-    before the SIGKILL judged a state robot-ur sent before its last one; the SIGKILL's own HOLD (on
-    the stale state) judges the last one."""
+def raise_if_stalled(system: System, k_resumed: int, own_stopped: dict[str, float]) -> None:
+    """ArmAtRest if a HOLD or one of robot-ur's own stops (own_stops, by how much each counter grew) came
+    after the reset's motion (robot tick k_resumed), before the SIGKILL. The limits may come in up to a
+    second late. A HOLD before the SIGKILL judged a state robot-ur sent before its last one; the
+    SIGKILL's own HOLD (on the stale state) judges the last one."""
     time.sleep(2.0)
     k_last = max(system.collector.state)
     held = [h for h in hold_spans(system.collector) if h.last_basis >= k_resumed and h.first_basis < k_last]
     if held:
         raise ArmAtRest(f"{len(held)} HOLDs {held} after the reset (state {k_resumed}, last state {k_last})")
-    if gate_stopped:
-        raise ArmAtRest(f"robot-ur's stop on late or stale limits, {gate_stopped:.0f} ticks after the reset")
+    if own_stopped:
+        raise ArmAtRest(f"robot-ur's own stops after the reset: {own_stopped}")
