@@ -96,6 +96,12 @@ def watchdog_stops(child: procs.Child) -> list[re.Match[str]]:
             "watchdog" in m.group(2)]  # fmt: skip
 
 
+# robot-ur's status counters of its own controlled stops: ticks it did not move on limits that arrived
+# too late or judged too old a tick, and its watchdog's stops (no command for robot.watchdog_ms)
+LIMIT_STOPS = ("robot_late_limits", "robot_stale_limits")
+OWN_STOPS = (*LIMIT_STOPS, "robot_watchdog_stops")
+
+
 def push_retry_cause(child: procs.Child, held: list[str], status: dict | None) -> str:
     """The named fail-safe event that made a push unlike its lockstep reference, "" if none: the
     simulated UR's watchdog stop, a HOLD, or robot-ur's own controlled stop on limits that arrived
@@ -105,7 +111,7 @@ def push_retry_cause(child: procs.Child, held: list[str], status: dict | None) -
         return "a watchdog stop"
     if held:
         return f"{len(held)} HOLDs"
-    stopped = sum(status.get(k, 0.0) for k in ("robot_late_limits", "robot_stale_limits")) if status else 0
+    stopped = sum(status.get(k, 0.0) for k in LIMIT_STOPS) if status else 0
     return f"robot-ur's stop on late or stale limits for {stopped:.0f} ticks" if stopped else ""
 
 
@@ -123,19 +129,11 @@ def robot_status(system: System) -> dict | None:
 
 
 class ArmAtRest(AssertionError):
-    """The arm was already at rest at robot-ur's SIGKILL, stopped by a named fail-safe event (why)."""
-
-    def __init__(self, why: str) -> None:
-        super().__init__(why)
-        self.why = why
-
-
-OWN_STOPS = ("robot_late_limits", "robot_stale_limits", "robot_watchdog_stops")  # robot-ur's status counters
+    """The arm was already at rest at robot-ur's SIGKILL, stopped by the named fail-safe event it says."""
 
 
 def own_stops(system: System) -> dict[str, float]:
-    """robot-ur's own stops so far: the ticks it did not move on late or stale limits, and its watchdog's
-    stops (no command from the controller for robot.watchdog_ms)."""
+    """robot-ur's OWN_STOPS counters so far."""
     status = robot_status(system)
     assert status is not None, "robot-ur gave no status"
     return {name: status.get(name, 0.0) for name in OWN_STOPS}
@@ -200,7 +198,7 @@ def test_kill_reset_and_a_killed_robot_ur_through_ur_rtde(tmp_path: Path) -> Non
                     figures = kill_reset_sigkill(system, sim, c)
                     break
                 except ArmAtRest as stopped:
-                    why = stopped.why
+                    why = str(stopped)
                 except AssertionError:
                     if not watchdog_stops(sim):
                         raise
